@@ -10,9 +10,10 @@ multiple of ``rate_pos_hz``):
   the wind force (held until the next position step) and record one row of the result;
 - ``rate_att_hz`` (default 500): run :class:`AttitudeLoop` (torque form; the attitude noise, in
   rad/s^2 like the controller output, is scaled by the inertia and added; with feed-forward the
-  error rate is ``omega_ff - omega``, ``omega_ff`` the body rate of the attitude that realises the
-  reference acceleration, from the analytic reference one position step ahead, clipped to the
-  rate limits) and mix the collective thrust and the torque into rotor-speed commands
+  error rate is ``omega_ff - omega``, ``omega_ff`` the angular velocity of the attitude that
+  realises the reference acceleration, from the analytic reference one position step ahead,
+  expressed in the vehicle's current body axes at each position step and clipped to the rate
+  limits) and mix the collective thrust and the torque into rotor-speed commands
   (``Mixer``, held between attitude steps);
 - ``physics_hz`` (default 1000, at least 1000): one RK4 step of :class:`Quadrotor`.
 
@@ -189,6 +190,26 @@ class SimulationDiverged(RuntimeError):
         super().__init__(f"the simulated vehicle diverged at t = {t_s:.3f} s: {reason}")
 
 
+def _rotate_f(q, vx: float, vy: float, vz: float) -> tuple[float, float, float]:
+    """``R(q) v`` with plain floats (body vector -> earth frame; eq. 2)."""
+    w, x, y, z = (float(c) for c in q)
+    return ((1.0 - 2.0 * (y * y + z * z)) * vx + 2.0 * (x * y - w * z) * vy + 2.0 * (x * z + w * y) * vz,
+            2.0 * (x * y + w * z) * vx + (1.0 - 2.0 * (x * x + z * z)) * vy + 2.0 * (y * z - w * x) * vz,
+            2.0 * (x * z - w * y) * vx + 2.0 * (y * z + w * x) * vy + (1.0 - 2.0 * (x * x + y * y)) * vz)
+
+
+def feedforward_body(q, omega_earth, rate_max) -> tuple[float, float, float]:
+    """The reference angular velocity ``omega_earth`` (rad/s, earth frame) in the body frame of
+    the attitude ``q`` (``R(q)^T omega``), each axis clipped to ``rate_max`` (rad/s)."""
+    w, x, y, z = (float(c) for c in q)
+    vx, vy, vz = omega_earth
+    bx = (1.0 - 2.0 * (y * y + z * z)) * vx + 2.0 * (x * y + w * z) * vy + 2.0 * (x * z - w * y) * vz
+    by = 2.0 * (x * y - w * z) * vx + (1.0 - 2.0 * (x * x + z * z)) * vy + 2.0 * (y * z + w * x) * vz
+    bz = 2.0 * (x * z + w * y) * vx + 2.0 * (y * z - w * x) * vy + (1.0 - 2.0 * (x * x + y * y)) * vz
+    rx, ry, rz = rate_max
+    return (max(-rx, min(rx, bx)), max(-ry, min(ry, by)), max(-rz, min(rz, bz)))
+
+
 def _ratio(fast: float, slow: float, what: str) -> int:
     r = fast / slow
     n = int(round(r))
@@ -300,19 +321,22 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
     # the reference, and (with feed-forward) the body rate of the attitude that realises the
     # reference acceleration alone (differential flatness), differenced over one position step
     refs = [trajectory.sample(k * dt_pos) for k in range(n_rows + 1)]
-    omega_ffs = [None] * n_rows
+    # in the earth frame: the body rates of the reference attitude belong to *its* body axes,
+    # which the vehicle's own body axes match only as far as its heading does (the paper
+    # vehicle's heading wanders by tens of degrees); each position step expresses them in the
+    # vehicle's current body frame (feedforward_body) before clipping to the rate limits
+    omega_ffs_earth = [None] * n_rows
+    rate_max = tuple(float(r) for r in lim.rate_max_rad_s)
     if lim.feedforward:
         q_refs = [ploop.command_from_accel(r.a, r.yaw).q_d.tolist() for r in refs]
-        rx, ry, rz = lim.rate_max_rad_s
         for k in range(n_rows):
             wx, wy, wz = error_vector_fast(q_refs[k + 1], q_refs[k])
-            wx, wy, wz = wx / dt_pos, wy / dt_pos, wz / dt_pos
-            omega_ffs[k] = (max(-rx, min(rx, wx)), max(-ry, min(ry, wy)), max(-rz, min(rz, wz)))
+            omega_ffs_earth[k] = _rotate_f(q_refs[k], wx / dt_pos, wy / dt_pos, wz / dt_pos)
 
     for k in range(n_rows):
         t = k * dt_pos
         ref = refs[k]
-        wff = omega_ffs[k]
+        wff = None if omega_ffs_earth[k] is None else feedforward_body(x[6:10], omega_ffs_earth[k], rate_max)
         p = x[0:3]
         v = x[3:6]
         ex, ey, ez = ref.p[0] - p[0], ref.p[1] - p[1], ref.p[2] - p[2]

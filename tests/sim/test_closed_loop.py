@@ -149,3 +149,27 @@ def test_rates_that_are_not_integer_multiples_are_refused():
         sim.simulate(veh, traj, g["position"], g["attitude"], dist, loop=g["loop"], rate_att_hz=450.0)
     with pytest.raises(ValueError, match="physics_hz"):
         sim.simulate(veh, traj, g["position"], g["attitude"], dist, loop=g["loop"], physics_hz=500.0)
+
+
+def test_on_the_paper_spiral_the_thrust_axis_follows_the_wanted_one_while_the_heading_wanders():
+    # GIVEN the paper's vehicle on eq. 21 in still air: its yaw authority (0.3 rad/s^2) is below
+    # what a constant heading at 68 deg of tilt needs, so its heading wanders by tens of degrees
+    r = run("spiral-paper", "paper", "fopid", "none", seed=0)
+    late = r.t >= 12.0
+    zq = np.stack([2 * (r.q[:, 1] * r.q[:, 3] + r.q[:, 0] * r.q[:, 2]),
+                   2 * (r.q[:, 2] * r.q[:, 3] - r.q[:, 0] * r.q[:, 1]),
+                   1 - 2 * (r.q[:, 1] ** 2 + r.q[:, 2] ** 2)], axis=1)
+    qd = r.q_d
+    zd = np.stack([2 * (qd[:, 1] * qd[:, 3] + qd[:, 0] * qd[:, 2]),
+                   2 * (qd[:, 2] * qd[:, 3] - qd[:, 0] * qd[:, 1]),
+                   1 - 2 * (qd[:, 1] ** 2 + qd[:, 2] ** 2)], axis=1)
+    heading = np.degrees(np.arctan2(2 * (r.q[:, 0] * r.q[:, 3] + r.q[:, 1] * r.q[:, 2]),
+                                    1 - 2 * (r.q[:, 2] ** 2 + r.q[:, 3] ** 2)))
+    assert float(np.max(np.abs(heading[late]))) > 20.0, "the premise: the heading does wander"
+    # WHEN the attitude loop tracks the wanted attitude (rate feed-forward included)
+    tilt_err = np.degrees(np.arccos(np.clip(np.sum(zq * zd, axis=1), -1.0, 1.0)))
+    # THEN the thrust axis stays on the wanted one: the feed-forward turns with the vehicle's own
+    # axes (expressed in the reference's axes it pushed the tilt 5-25 deg off whenever the
+    # heading was off)
+    assert float(np.percentile(tilt_err[late], 95)) < 1.5
+    assert float(np.max(tilt_err[late])) < 4.0

@@ -450,3 +450,22 @@ def test_the_weighted_error_is_the_same_for_antipodal_quaternions(q_d, q):
     ref = error_vector_weighted(q_d, q, 0.4)
     for sd, sa in itertools.product((1.0, -1.0), repeat=2):
         np.testing.assert_allclose(error_vector_weighted(sd * q_d, sa * q, 0.4), ref, atol=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(-math.pi, math.pi), st.floats(-1.2, 1.2), st.floats(-1.2, 1.2),
+       st.lists(st.floats(-2.0, 2.0), min_size=3, max_size=3))
+def test_the_simulators_rate_feed_forward_is_expressed_in_the_vehicles_own_body_axes(yaw, roll, pitch, w):
+    # GIVEN a reference angular velocity in the earth frame and any vehicle attitude
+    from companion.core.simulate import feedforward_body
+    q = quat.from_euler(roll, pitch, yaw)
+    # WHEN it is turned into the body-rate feed-forward of that attitude (no rate limit reached)
+    body = np.array(feedforward_body(q, tuple(w), (10.0, 10.0, 10.0)))
+    # THEN it is R(q)^T w: the same rotation, seen from the vehicle's axes, whatever its heading
+    np.testing.assert_allclose(body, quat.rotate_inverse(q, w), atol=1e-12)
+
+
+def test_the_simulators_rate_feed_forward_is_clipped_to_the_rate_limits():
+    from companion.core.simulate import feedforward_body
+    body = feedforward_body(quat.IDENTITY, (3.0, -3.0, 0.5), (1.0, 2.0, 0.2))
+    assert body == (1.0, -2.0, 0.2)
