@@ -4,12 +4,12 @@
 # Position: exactly the FOPID gains of fopid.yaml plus the S-plane term (eq. 18), k1, k2, ks found with the FOPID frozen.
 # Training run (not the test scenario): {'trajectory': {'kind': 'spiral', 'frame': 'paper', 'center_m': [0.0, 0.0], 'radius_m': 3.0, 'omega_rad_s': 0.7, 'z0_m': 3.0, 'climb_rate_m_s': 0.2, 'phase_deg': 90.0, 'duration_s': 30.0, 'yaw': 'constant', 'yaw_deg': 0.0, 'ramp_s': 2.0}, 'disturbance': 'paper', 'seed': 101}
 # Training run (not the test scenario): {'trajectory': {'kind': 'spiral', 'frame': 'paper', 'center_m': [0.0, 0.0], 'radius_m': 7.0, 'omega_rad_s': -0.4, 'z0_m': 4.0, 'climb_rate_m_s': 0.1, 'phase_deg': -30.0, 'duration_s': 30.0, 'yaw': 'constant', 'yaw_deg': 0.0, 'ramp_s': 2.0}, 'disturbance': 'constant-wind', 'seed': 102}
-# Criterion: ITAE summed over the training runs; training ITAE 239.0 m s^2, IAE 15.21 m s.
+# Criterion: ITAE summed over the training runs; training ITAE 238.0 m s^2, IAE 15.32 m s.
 # Loop: PX4 defaults (MPC_THR_MIN 0.12, MC_*RATE_MAX, MC_YAW_WEIGHT 0.4, PX4's thrust projection); tilt 35 deg: T/W 2.62 keeps 2.1 g of vertical thrust there, and the 5 m spiral needs 7 deg.
 notes: 'companion tune --vehicle z410: fopid-splane (docs/tuning.md)'
 position: {type: fopid-splane, kp: 0.9649, ki: 0.2275, kd: 3.26, lam: 0.795, mu: 0.715,
   operator: gl, memory: 200, derivative: rate, integral_limit: 5.0, output_limit: 8.0,
-  k1: 2.611, k2: 2.104, ks: 3.68}
+  k1: 2.066, k2: 1.636, ks: 4.309}
 attitude:
   type: pid
   kp: 39.06

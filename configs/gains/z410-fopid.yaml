@@ -4,7 +4,7 @@
 # Position: FOPID (eqs. 16-17) minimising the training runs' ITAE on its own.
 # Training run (not the test scenario): {'trajectory': {'kind': 'spiral', 'frame': 'paper', 'center_m': [0.0, 0.0], 'radius_m': 3.0, 'omega_rad_s': 0.7, 'z0_m': 3.0, 'climb_rate_m_s': 0.2, 'phase_deg': 90.0, 'duration_s': 30.0, 'yaw': 'constant', 'yaw_deg': 0.0, 'ramp_s': 2.0}, 'disturbance': 'paper', 'seed': 101}
 # Training run (not the test scenario): {'trajectory': {'kind': 'spiral', 'frame': 'paper', 'center_m': [0.0, 0.0], 'radius_m': 7.0, 'omega_rad_s': -0.4, 'z0_m': 4.0, 'climb_rate_m_s': 0.1, 'phase_deg': -30.0, 'duration_s': 30.0, 'yaw': 'constant', 'yaw_deg': 0.0, 'ramp_s': 2.0}, 'disturbance': 'constant-wind', 'seed': 102}
-# Criterion: ITAE summed over the training runs; training ITAE 558.5 m s^2, IAE 38.39 m s.
+# Criterion: ITAE summed over the training runs; training ITAE 558.0 m s^2, IAE 38.36 m s.
 # Loop: PX4 defaults (MPC_THR_MIN 0.12, MC_*RATE_MAX, MC_YAW_WEIGHT 0.4, PX4's thrust projection); tilt 35 deg: T/W 2.62 keeps 2.1 g of vertical thrust there, and the 5 m spiral needs 7 deg.
 notes: 'companion tune --vehicle z410: fopid (docs/tuning.md)'
 position: {type: fopid, kp: 0.9649, ki: 0.2275, kd: 3.26, lam: 0.795, mu: 0.715, operator: gl,

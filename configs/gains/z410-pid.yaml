@@ -4,7 +4,7 @@
 # Position: PID (lambda = mu = 1) minimising the training runs' ITAE.
 # Training run (not the test scenario): {'trajectory': {'kind': 'spiral', 'frame': 'paper', 'center_m': [0.0, 0.0], 'radius_m': 3.0, 'omega_rad_s': 0.7, 'z0_m': 3.0, 'climb_rate_m_s': 0.2, 'phase_deg': 90.0, 'duration_s': 30.0, 'yaw': 'constant', 'yaw_deg': 0.0, 'ramp_s': 2.0}, 'disturbance': 'paper', 'seed': 101}
 # Training run (not the test scenario): {'trajectory': {'kind': 'spiral', 'frame': 'paper', 'center_m': [0.0, 0.0], 'radius_m': 7.0, 'omega_rad_s': -0.4, 'z0_m': 4.0, 'climb_rate_m_s': 0.1, 'phase_deg': -30.0, 'duration_s': 30.0, 'yaw': 'constant', 'yaw_deg': 0.0, 'ramp_s': 2.0}, 'disturbance': 'constant-wind', 'seed': 102}
-# Criterion: ITAE summed over the training runs; training ITAE 373.7 m s^2, IAE 23.29 m s.
+# Criterion: ITAE summed over the training runs; training ITAE 373.6 m s^2, IAE 23.28 m s.
 # Loop: PX4 defaults (MPC_THR_MIN 0.12, MC_*RATE_MAX, MC_YAW_WEIGHT 0.4, PX4's thrust projection); tilt 35 deg: T/W 2.62 keeps 2.1 g of vertical thrust there, and the 5 m spiral needs 7 deg.
 notes: 'companion tune --vehicle z410: pid (docs/tuning.md)'
 position: {type: pid, kp: 4.34, ki: 1.0e-06, kd: 4.167, integral_limit: 5.0, output_limit: 8.0}
