@@ -49,15 +49,16 @@ from companion.core.mixer import Mixer
 
 #: loop settings per vehicle (gain file ``loop`` section) and why
 LOOP = {
-    "paper": ({"tilt_max_deg": 72.0, "thrust_min_norm": 0.05, "thrust_max_norm": 0.9,
+    "paper": ({"tilt_max_deg": 78.0, "thrust_min_norm": 0.05, "thrust_max_norm": 0.9,
                "rate_max_deg_s": [220.0, 220.0, 200.0], "feedforward": True,
                "thrust_projection": "current", "yaw_weight": 0.4},
-              "eq. 21 needs atan(25 / 9.8) = 68.6 deg of tilt on the spiral; with T/W 4.08 the "
-              "vehicle holds its altitude up to acos(1 / 4.08) = 75.8 deg at full thrust. 72 deg "
-              "and 90 % thrust leave 8 N (10 %) of headroom for the attitude torques at the tilt "
-              "limit. Its inertia (1.25 kg m^2, about 3 rad/s^2 of roll authority) makes the "
-              "attitude loop slow: the thrust is projected with the current tilt. PX4's yaw "
-              "weight 0.4 (its yaw authority is 0.2 rad/s^2)."),
+              "eq. 21 needs atan(25 / 9.8) = 68.6 deg of tilt on the spiral; 78 deg leaves the "
+              "position controller its output limit (15 m/s^2 per axis, 21.2 m/s^2 horizontally) "
+              "on top of the spiral's 25 m/s^2: atan((25 + 21.2) / 9.8) = 78 deg. With T/W 6.0 "
+              "and 90 % thrust the vehicle holds its altitude there with 12 % to spare for the "
+              "attitude torques. Its inertia (1.25 kg m^2, about 4.7 rad/s^2 of roll authority) "
+              "makes the attitude loop slow: the thrust is projected with the current tilt. "
+              "PX4's yaw weight 0.4 (its yaw authority is 0.35 rad/s^2)."),
     "z410": ({"tilt_max_deg": 35.0, "thrust_min_norm": 0.12, "thrust_max_norm": 1.0,
               "rate_max_deg_s": [220.0, 220.0, 200.0], "feedforward": True,
               "thrust_projection": "planned", "yaw_weight": 0.4},

@@ -4,22 +4,29 @@
 # quadrotor's: use it to reproduce the paper in simulation, not to tune a real vehicle (z410.yaml).
 #
 # Eq. 21 asks for 50 m/s with 25 m/s^2 centripetal acceleration while climbing, from rest 102 m
-# away: the specific force needed on the spiral alone is sqrt(25^2 + 9.8^2) = 26.9 m/s^2, a
-# thrust-to-weight of 2.74 before any margin to catch up or reject disturbances. The textbook set
-# gives no rotor limits, so b, d and the rotor limits below are CHOSEN (not from the paper) for a
-# thrust-to-weight of 4.08: max thrust 4 b w_max^2 = 80 N against 19.6 N of weight, hover thrust
-# 0.245. The eq. 7/8 model has no motor dynamics, hence motor_tau_s = 0 and idle speed 0.
-notes: "ASSUMED textbook parameter set (m, l, I, K1..K6, g); b, d, rotor limits chosen for T/W 4.08."
+# away: the specific force needed on the spiral alone is sqrt(25^2 + 9.8^2) = 26.9 m/s^2 at
+# atan(25 / 9.8) = 68.6 deg of tilt. The textbook set gives no rotor limits (the paper's eq. 7/8
+# model takes u1..u4 as they come), so b, d and the rotor limits below are CHOSEN, not the paper's,
+# for a thrust-to-weight of 6.0: max thrust 4 b w_max^2 = 117.5 N against 19.6 N of weight, hover
+# thrust 0.167. Why 6.0: the position controller's output limit (15 m/s^2 per axis, 21.2 m/s^2
+# horizontally) must be available on top of the spiral's 25 m/s^2, which needs a tilt limit of
+# atan((25 + 21.2) / 9.8) = 78 deg (the gain files' tilt_max_deg); holding altitude there with 90 %
+# of the thrust needs T/W >= 1 / (0.9 cos 78 deg) = 5.34, and 6.0 leaves about 12 % for the
+# torques. An earlier choice, T/W 4.08 with a 72 deg tilt limit, left the feedback 5 m/s^2 on
+# the spiral; every disturbance then ran the vehicle into its tilt limit and the comparison
+# measured the saturation, not the control laws (docs/tuning.md, "The vehicle's envelope").
+# The eq. 7/8 model has no motor dynamics, hence motor_tau_s = 0 and idle speed 0.
+notes: "ASSUMED textbook parameter set (m, l, I, K1..K6, g); b, d, rotor limits chosen for T/W 6.0."
 name: paper
 mass_kg: 2.0                    # textbook set
 g: 9.8                          # textbook set (the paper's units)
 inertia: [1.25, 1.25, 2.5]      # Ix, Iy, Iz kg m^2, textbook set
 arm_m: 0.2                      # l, textbook set
 layout: "+"                     # eq. 8 as printed is a "+" mixer
-thrust_coeff: 2.0e-5            # b N s^2: CHOSEN, 20 N per rotor at w_max
+thrust_coeff: 2.0e-5            # b N s^2: CHOSEN, 29.4 N per rotor at w_max
 torque_coeff: 3.0e-7            # d N m s^2: CHOSEN, d / b = 0.015 m (typical torque/thrust ratio)
 rotor_min_rad_s: 0.0            # ideal rotors (eq. 8 for any w >= 0)
-rotor_max_rad_s: 1000.0         # CHOSEN with b: T/W = 80 / 19.6 = 4.08
+rotor_max_rad_s: 1212.0         # CHOSEN with b: T/W = 117.5 / 19.6 = 6.0
 motor_tau_s: 0.0                # eq. 7 has no motor lag
 drag_linear: [0.01, 0.01, 0.01]     # K1, K2, K3 N s/m, textbook set
 drag_angular: [0.012, 0.012, 0.012] # K4, K5, K6 N m s, textbook set

@@ -32,9 +32,13 @@ def run(trajectory, vehicle, gains, disturbance, seed=0, **kw):
                         rate_pos_hz=g["rates"]["rate_pos_hz"], rate_att_hz=g["rates"]["rate_att_hz"], **kw)
 
 
+PAPER_SEEDS = (0, 1, 2)
+
+
 @pytest.fixture(scope="module")
 def paper_runs():
-    return {c: run("spiral-paper", "paper", c, "paper", seed=0) for c in ("fopid", "fopid-splane")}
+    return {(c, s): run("spiral-paper", "paper", c, "paper", seed=s)
+            for c in ("fopid", "fopid-splane") for s in PAPER_SEEDS}
 
 
 @pytest.mark.parametrize("disturbance, rms_bound_m", [("none", 0.3), ("paper", 0.75)])
@@ -57,15 +61,16 @@ def test_every_controller_flies_the_5_m_spiral_on_a_z410_with_bounded_error(gain
 
 def test_on_the_paper_scenario_fopid_splane_has_a_lower_total_iae_than_fopid(paper_runs):
     # GIVEN the paper's scenario (eq. 21 from rest at the origin, paper vehicle and disturbance)
-    fopid, fs = paper_runs["fopid"], paper_runs["fopid-splane"]
-    # WHEN both controllers have flown it with the same seed
-    # THEN the S-plane term lowers the total IAE of eq. 22 (Table 2's direction)
-    assert fs.metrics.iae_total < fopid.metrics.iae_total
-    # AND both flew the whole run without running away (no divergence hidden in a total):
-    # never further from the reference than the 102 m they started from, plus half of it
-    for r in (fopid, fs):
-        assert len(r.t) == 4001
-        assert float(np.max(np.linalg.norm(r.error, axis=1))) < 1.5 * math.hypot(100.0, 20.0)
+    for seed in PAPER_SEEDS:
+        fopid, fs = paper_runs[("fopid", seed)], paper_runs[("fopid-splane", seed)]
+        # WHEN both controllers have flown it with the same noise seed
+        # THEN the S-plane term lowers the total IAE of eq. 22 (Table 2's direction), on every seed
+        assert fs.metrics.iae_total < fopid.metrics.iae_total, f"seed {seed}"
+        # AND both flew the whole run without running away (no divergence hidden in a total):
+        # never further from the reference than the 102 m they started from, plus half of it
+        for r in (fopid, fs):
+            assert len(r.t) == 4001
+            assert float(np.max(np.linalg.norm(r.error, axis=1))) < 1.5 * math.hypot(100.0, 20.0)
 
 
 def test_fopid_splane_uses_exactly_the_fopid_gains_plus_its_s_plane_term():

@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion import config
@@ -310,6 +311,24 @@ def test_every_vehicle_gain_pair_shipped_is_flyable():
         vehicle = config.load_vehicle(v)
         for g in config.preset_names("gains"):
             config.check_loop_for_vehicle(config.load_gains(g), vehicle, g)
+
+
+@pytest.mark.parametrize("gains", ["pid", "fopid", "fopid-splane"])
+def test_the_paper_vehicle_flies_eq_21_inside_its_envelope(gains):
+    # GIVEN the paper's vehicle, eq. 21 and a paper gain file
+    vehicle = config.load_vehicle(config.resolve_preset("vehicles", "paper"))
+    traj = config.load_trajectory(config.resolve_preset("trajectories", "spiral-paper"))
+    g = config.load_gains(gains)
+    loop, u_max = g["loop"], float(g["position"]["output_limit"])
+    a_h = max(math.hypot(*traj.sample(t).a[:2]) for t in np.linspace(0.0, traj.duration_s, 81))
+    tilt = math.radians(loop["tilt_max_deg"])
+    # THEN the tilt limit leaves the position controller its whole horizontal output limit on top
+    # of what the spiral itself needs (else any disturbance runs the vehicle into its tilt limit
+    # and a comparison measures the saturation, not the control law)
+    assert math.tan(tilt) * vehicle.g >= 0.99 * (a_h + math.hypot(u_max, u_max))  # 78 deg: 78.02 rounded
+    # AND at that tilt the thrust it may use still holds its altitude, with room for the torques
+    thrust = loop["thrust_max_norm"] * vehicle.max_thrust_n
+    assert thrust * math.cos(tilt) >= 1.1 * vehicle.mass_kg * vehicle.g
 
 
 def test_the_cli_defaults_and_the_paper_scenario_are_shipped_presets():
