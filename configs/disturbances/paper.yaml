@@ -4,10 +4,11 @@
 #  - position noise 2 m/s^2 per axis, one draw per position step (100 Hz), added to the wanted
 #    acceleration: about 0.2 g of jitter, the vehicle moves by a few centimetres;
 #  - attitude noise 1 rad/s^2 per axis, one draw per attitude step (500 Hz), added to the attitude
-#    controller's output: for the paper's vehicle (I = 1.25-2.5 kg m^2) that is 1.25-2.5 N m, a third
-#    of its roll/pitch authority, so its attitude visibly shakes; 4 rad/s^2 (5-10 N m, beyond that
-#    authority) threw it off eq. 21's spiral, which it flies near its tilt limit, in trial runs with
-#    a plain PID (errors > 100 m). A Z410 (I ~ 0.012) shrugs it off: there the wind shows;
+#    controller's output: for the paper's vehicle (I = 1.25-2.5 kg m^2) that is 1.25-2.5 N m, about
+#    a fifth of its 4.7 rad/s^2 of roll/pitch authority at half thrust, so its attitude visibly
+#    shakes; 4 rad/s^2 threw the first paper vehicle (T/W 4.08, 3.2 rad/s^2) off eq. 21's spiral
+#    in trial runs with a plain PID (errors > 100 m). A Z410 (I ~ 0.012) shrugs it off: there the
+#    wind shows;
 #  - square-wave wind 1-3 N, sign flipping every 2-5 s, in a horizontal direction drawn from the
 #    seed, over the whole run: 0.5-1.5 m/s^2 on the 2 kg paper vehicle, up to 2.1 m/s^2 (12 deg of
 #    tilt) on a 1.4 kg Z410.
