@@ -472,8 +472,11 @@ class FlightService:
         # |f| = thrust / m: the mass cancels in the normalised thrust
         thrust_norm = self._hover_norm() * cmd.thrust_n / (self.mass_kg * self.g)
         if cfg.inner_loop == "companion" and self.att_loop is not None:
-            rates = self.att_loop.update_rates(cmd.q_d, quat.qnormalize(s.q), cfg.step_s)
-            setp = sp.make_rate_setpoint(rates, thrust_norm, cfg.limits)
+            # the rates steer to the wanted attitude after the same hard tilt gate as the
+            # attitude form, so that this path cannot command past the limit either
+            q_gate, tilted = sp.gate_attitude(cmd.q_d, cfg.limits)
+            rates = self.att_loop.update_rates(q_gate, quat.qnormalize(s.q), cfg.step_s)
+            setp = sp.make_rate_setpoint(rates, thrust_norm, cfg.limits, tilt_limited=tilted)
         else:
             setp = sp.make_attitude_setpoint(cmd.q_d, thrust_norm, cfg.limits)
         info = {"t": t, "p_ref": p_ref, "v_ref": v_ref, "a_ref": a_ref, "yaw_ref": yaw_ref,

@@ -109,28 +109,39 @@ def _all_finite(*xs) -> bool:
     return all(bool(np.all(np.isfinite(np.asarray(x, dtype=float)))) for x in xs)
 
 
-def make_attitude_setpoint(q_d, thrust_norm: float, limits: Limits) -> Setpoint:
-    """Checked attitude + thrust setpoint; raises UnsafeSetpoint for non-finite input."""
-    if not _all_finite(q_d, thrust_norm):
-        raise UnsafeSetpoint(f"non-finite setpoint: q={q_d}, thrust={thrust_norm}")
+def gate_attitude(q_d, limits: Limits) -> tuple[np.ndarray, bool]:
+    """The wanted attitude as it may go out: finite, unit, canonical and within the hard tilt
+    limit (:func:`limit_tilt`); also what the rate form (``--inner-loop companion``) steers to.
+    Returns ``(q, tilt_limited)``; raises UnsafeSetpoint for a non-finite or zero quaternion."""
+    if not _all_finite(q_d):
+        raise UnsafeSetpoint(f"non-finite attitude: q={q_d}")
     try:
         q = quat.qcanonical(quat.qnormalize(q_d))
     except ValueError as exc:
         raise UnsafeSetpoint(str(exc)) from exc
-    q, tilted = limit_tilt(q, limits.tilt_max_rad)
+    return limit_tilt(q, limits.tilt_max_rad)
+
+
+def make_attitude_setpoint(q_d, thrust_norm: float, limits: Limits) -> Setpoint:
+    """Checked attitude + thrust setpoint; raises UnsafeSetpoint for non-finite input."""
+    if not _all_finite(q_d, thrust_norm):
+        raise UnsafeSetpoint(f"non-finite setpoint: q={q_d}, thrust={thrust_norm}")
+    q, tilted = gate_attitude(q_d, limits)
     thr = float(thrust_norm)
     clipped = min(max(thr, limits.thrust_min_norm), limits.thrust_max_norm)
     return Setpoint(q, clipped, None, tilted, clipped != thr)
 
 
-def make_rate_setpoint(rates, thrust_norm: float, limits: Limits) -> Setpoint:
-    """Checked body-rate + thrust setpoint (``--inner-loop companion``)."""
+def make_rate_setpoint(rates, thrust_norm: float, limits: Limits, tilt_limited: bool = False
+                       ) -> Setpoint:
+    """Checked body-rate + thrust setpoint (``--inner-loop companion``). The rates must steer to
+    an attitude that went through :func:`gate_attitude` (``tilt_limited``: it was tilted back)."""
     if not _all_finite(rates, thrust_norm):
         raise UnsafeSetpoint(f"non-finite setpoint: rates={rates}, thrust={thrust_norm}")
     r = np.clip(np.asarray(rates, dtype=float), -limits.rate_max_rad_s, limits.rate_max_rad_s)
     thr = float(thrust_norm)
     clipped = min(max(thr, limits.thrust_min_norm), limits.thrust_max_norm)
-    return Setpoint(quat.IDENTITY.copy(), clipped, r, False, clipped != thr)
+    return Setpoint(quat.IDENTITY.copy(), clipped, r, bool(tilt_limited), clipped != thr)
 
 
 # SET_POSITION_TARGET_LOCAL_NED: position, velocity, acceleration and yaw used; yaw rate ignored

@@ -853,3 +853,35 @@ async def test_a_stop_during_a_connect_that_swallows_the_cancellation_never_arms
     # THEN it never arms, and exits 0 for the signal
     assert [a for _, a in link.actions] == []
     assert res.exit_code == EXIT_OK and "SIGTERM" in res.reason
+
+
+@pytest.mark.parametrize("inner_loop", ["autopilot", "companion"])
+def test_neither_setpoint_form_steers_past_the_hard_tilt_limit(inner_loop):
+    # GIVEN a position loop that would tilt to 80 deg (its own limit) under a 35 deg hard limit,
+    # a vehicle already at the hard limit, nose down towards a hold point 50 m north
+    from companion.core.attitude_loop import AttitudeLoop
+
+    cfg = settings(inner_loop=inner_loop)
+    att = AttitudeLoop(controllers.build({"type": "pid", "kp": 40.0, "ki": 0.0, "kd": 12.0},
+                                         cfg.step_s, 3),
+                       (0.015, 0.015, 0.03), np.full(3, cfg.limits.rate_max_rad_s))
+    loop = PositionLoop(RecordingController(cfg.step_s), 1.4, 9.81, math.radians(80), 1.0, 30.0)
+    svc = FlightService(cfg, FakeLink(), LineTrajectory(), loop, 1.4, 9.81, attitude_loop=att)
+    tilt = cfg.limits.tilt_max_rad
+    svc.snap.p, svc.snap.v = np.array([0.0, 0.0, -2.5]), np.zeros(3)
+    svc.snap.q, svc.snap.omega = quat.from_euler(0.0, -tilt, 0.0), np.zeros(3)
+    svc.phase, svc._hold_p, svc._hold_yaw = Phase.END_HOLD, np.array([50.0, 0.0, -2.5]), 0.0
+    # WHEN one control step runs
+    setp, info = svc._control_step(0.0)
+    # THEN the loop wanted more tilt than the hard limit, and the setpoint says it was limited
+    z = quat.to_rotation_matrix(info["q_d"])[:, 2]
+    assert math.degrees(math.acos(z[2])) > 50.0
+    assert setp.tilt_limited
+    if inner_loop == "autopilot":
+        # the attitude sent is at the limit
+        zs = quat.to_rotation_matrix(setp.q)[:, 2]
+        assert math.acos(zs[2]) == pytest.approx(tilt, abs=1e-6)
+    else:
+        # the body rates hold the vehicle where it is (at the limit) instead of tilting it on
+        # towards 80 deg at the rate limit
+        assert np.all(np.abs(setp.body_rates) < 1e-6), setp.body_rates
