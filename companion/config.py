@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,15 +33,23 @@ __all__ = [
 
 def _default_config_dir() -> Path:
     """COMPANION_CONFIG_DIR if set; else the checkout's ``configs/`` next to the package (an
-    editable install, as the README and docs/service.md install it); else ``./configs`` (a
-    non-editable install run from the checkout, as the systemd unit's WorkingDirectory does)."""
+    editable install, as the README and docs/service.md install it); else ``./configs`` when
+    there is one (a non-editable install run from the checkout, as the systemd unit's
+    WorkingDirectory does); else the copy a wheel installs under ``<prefix>/share/companion/configs``
+    (pyproject's data-files); else ``./configs`` (whose absence the loaders then report)."""
     env = os.environ.get("COMPANION_CONFIG_DIR")
     if env:
         return Path(env)
     beside = Path(__file__).resolve().parent.parent / "configs"
     if beside.is_dir():
         return beside
-    return Path.cwd() / "configs"
+    here = Path.cwd() / "configs"
+    if here.is_dir():
+        return here
+    installed = Path(sys.prefix) / "share" / "companion" / "configs"
+    if installed.is_dir():
+        return installed
+    return here
 
 
 CONFIG_DIR: Path = _default_config_dir()

@@ -383,5 +383,30 @@ def test_the_config_dir_is_the_env_then_the_checkout_then_the_working_directory(
     # WHEN the package is installed without its checkout (no configs/ beside it)
     monkeypatch.setattr(cfgmod, "__file__", str(tmp_path / "site-packages" / "companion" / "config.py"))
     monkeypatch.chdir(tmp_path)
-    # THEN ./configs of the working directory is used
+    # THEN ./configs of the working directory is used when there is one
+    (tmp_path / "configs").mkdir()
     assert cfgmod._default_config_dir() == tmp_path / "configs"
+    # WHEN there is none, but a wheel installed its copy under the prefix
+    (tmp_path / "configs").rmdir()
+    shared = tmp_path / "prefix" / "share" / "companion" / "configs"
+    shared.mkdir(parents=True)
+    monkeypatch.setattr(cfgmod.sys, "prefix", str(tmp_path / "prefix"))
+    # THEN that copy is used
+    assert cfgmod._default_config_dir() == shared
+    # AND with neither, ./configs is named (the loaders report it missing)
+    shared.rmdir()
+    assert cfgmod._default_config_dir() == tmp_path / "configs"
+
+
+def test_a_wheel_carries_every_preset_folder_as_data_files():
+    # GIVEN pyproject's data-files (what a wheel installs under <prefix>/share/companion/configs)
+    import fnmatch
+    import tomllib
+    root = Path(__file__).resolve().parents[2]
+    data = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["data-files"]
+    # THEN every file under configs/ matches one pattern, installed in its own folder
+    for f in sorted(p for p in (root / "configs").rglob("*") if p.is_file()):
+        rel = f.relative_to(root).as_posix()
+        dest = "share/companion/" + f.parent.relative_to(root).as_posix()
+        assert any(fnmatch.fnmatch(rel, pat) for pat in data.get(dest, [])), \
+            f"{rel}: not in [tool.setuptools.data-files] {dest!r}"
