@@ -17,7 +17,7 @@ need, the way PX4's ``PositionControl`` does:
    ``thrust_projection="planned"`` (PX4, default) uses the tilt of the wanted attitude;
    ``"current"`` uses the tilt of the vehicle's attitude ``q`` now (floored at ``tilt_max``), so
    that the vertical share is right while a slow attitude loop is still turning: with the paper's
-   vehicle (I = 1.25 kg m^2, about 3 rad/s^2 of roll authority) a 75 degree tilt takes about a
+   vehicle (I = 1.25 kg m^2, 3-5 rad/s^2 of roll authority) a 75 degree tilt takes about a
    second, and PX4's form would spend it climbing at full thrust.
 6. ``T`` is clipped to ``[thrust_min, thrust_max]``. At the upper limit the vertical component has
    priority (PX4 ``PositionControl``: the horizontal share is what is left of ``thrust_max``), so

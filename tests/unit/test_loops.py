@@ -469,3 +469,22 @@ def test_the_simulators_rate_feed_forward_is_clipped_to_the_rate_limits():
     from companion.core.simulate import feedforward_body
     body = feedforward_body(quat.IDENTITY, (3.0, -3.0, 0.5), (1.0, 2.0, 0.2))
     assert body == (1.0, -2.0, 0.2)
+
+
+def test_the_simulators_feed_forward_of_a_steady_turn_is_that_turn_in_the_vehicles_axes():
+    # GIVEN a reference attitude tilted 60 deg whose thrust axis turns about the vertical at a
+    # steady 0.5 rad/s (eq. 21's spiral seen from above), and a vehicle yawed 70 deg from it
+    from companion.core import simulate as sim
+    rate, dt, tilt = 0.5, 0.01, math.radians(60.0)
+    q_ref = [quat.qmul(quat.from_axis_angle([0.0, 0.0, 1.0], rate * k * dt),
+                       quat.from_axis_angle([1.0, 0.0, 0.0], tilt)) for k in (0, 1)]
+    w_body = np.array(error_vector_fast(q_ref[1], q_ref[0])) / dt
+    # WHEN the feed-forward is formed as the simulator does (reference axes -> earth -> vehicle)
+    w_earth = sim._rotate_f(q_ref[0], *w_body)
+    q_veh = quat.qmul(q_ref[0], quat.from_axis_angle([0.0, 0.0, 1.0], math.radians(70.0)))
+    w_veh = np.array(sim.feedforward_body(q_veh, w_earth, (10.0, 10.0, 10.0)))
+    # THEN in the earth frame it is the turn itself, 0.5 rad/s about the vertical
+    np.testing.assert_allclose(w_earth, [0.0, 0.0, rate], atol=1e-6)
+    # AND in the vehicle's axes it is that earth rate, not the reference's body rates
+    np.testing.assert_allclose(w_veh, quat.rotate_inverse(q_veh, [0.0, 0.0, rate]), atol=1e-6)
+    assert np.linalg.norm(w_veh - w_body) > 0.1
