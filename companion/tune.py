@@ -55,8 +55,8 @@ LOOP = {
               "eq. 21 needs atan(25 / 9.8) = 68.6 deg of tilt on the spiral; 78 deg leaves the "
               "position controller its output limit (15 m/s^2 per axis, 21.2 m/s^2 horizontally) "
               "on top of the spiral's 25 m/s^2: atan((25 + 21.2) / 9.8) = 78 deg. With T/W 6.0 "
-              "and 90 % thrust the vehicle holds its altitude there with 12 % to spare for the "
-              "attitude torques. Its inertia (1.25 kg m^2, about 4.7 rad/s^2 of roll authority) "
+              "and 90 % thrust the vehicle holds its altitude there with 12 % of vertical thrust "
+              "to spare. Its inertia (1.25 kg m^2, about 4.7 rad/s^2 of roll authority) "
               "makes the attitude loop slow: the thrust is projected with the current tilt. "
               "PX4's yaw weight 0.4 (its yaw authority is 0.35 rad/s^2)."),
     "z410": ({"tilt_max_deg": 35.0, "thrust_min_norm": 0.12, "thrust_max_norm": 1.0,

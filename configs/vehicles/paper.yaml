@@ -8,13 +8,15 @@
 # atan(25 / 9.8) = 68.6 deg of tilt. The textbook set gives no rotor limits (the paper's eq. 7/8
 # model takes u1..u4 as they come), so b, d and the rotor limits below are CHOSEN, not the paper's,
 # for a thrust-to-weight of 6.0: max thrust 4 b w_max^2 = 117.5 N against 19.6 N of weight, hover
-# thrust 0.167. Why 6.0: the position controller's output limit (15 m/s^2 per axis, 21.2 m/s^2
-# horizontally) must be available on top of the spiral's 25 m/s^2, which needs a tilt limit of
-# atan((25 + 21.2) / 9.8) = 78 deg (the gain files' tilt_max_deg); holding altitude there with 90 %
-# of the thrust needs T/W >= 1 / (0.9 cos 78 deg) = 5.34, and 6.0 leaves about 12 % for the
-# torques. An earlier choice, T/W 4.08 with a 72 deg tilt limit, left the feedback 5 m/s^2 on
-# the spiral; every disturbance then ran the vehicle into its tilt limit and the comparison
-# measured the saturation, not the control laws (docs/tuning.md, "The vehicle's envelope").
+# thrust 0.167. The loop settings follow one rule: the position controller's output limit
+# (15 m/s^2 per axis, 21.2 m/s^2 horizontally) must be available on top of the spiral's 25 m/s^2.
+# That needs a tilt limit of atan((25 + 21.2) / 9.8) = 78 deg (the gain files' tilt_max_deg).
+# Holding altitude there with 90 % of the thrust needs T/W >= 1 / (0.9 cos 78 deg) = 5.34; 6.0
+# leaves 12 % of vertical thrust to spare, and on the spiral 4.3 rad/s^2 of roll/pitch authority.
+# The first choice was T/W 4.08 with a 72 deg tilt limit: 2.1 rad/s^2 on the spiral against the
+# paper disturbance's 1 rad/s^2 of attitude noise. That vehicle gives a Table-2 ratio of 0.70-0.83,
+# this one 0.466, and other assumptions 0.47-1.0. The result depends on this file more than on
+# anything else; see docs/tuning.md, "The assumed vehicle".
 # The eq. 7/8 model has no motor dynamics, hence motor_tau_s = 0 and idle speed 0.
 notes: "ASSUMED textbook parameter set (m, l, I, K1..K6, g); b, d, rotor limits chosen for T/W 6.0."
 name: paper

@@ -323,10 +323,9 @@ def test_the_paper_vehicle_flies_eq_21_inside_its_envelope(gains):
     a_h = max(math.hypot(*traj.sample(t).a[:2]) for t in np.linspace(0.0, traj.duration_s, 81))
     tilt = math.radians(loop["tilt_max_deg"])
     # THEN the tilt limit leaves the position controller its whole horizontal output limit on top
-    # of what the spiral itself needs (else any disturbance runs the vehicle into its tilt limit
-    # and a comparison measures the saturation, not the control law)
+    # of what the spiral itself needs (a limit the controller can never reach is a design error)
     assert math.tan(tilt) * vehicle.g >= 0.99 * (a_h + math.hypot(u_max, u_max))  # 78 deg: 78.02 rounded
-    # AND at that tilt the thrust it may use still holds its altitude, with room for the torques
+    # AND at that tilt the thrust it may use still holds its altitude, with 10 % to spare
     thrust = loop["thrust_max_norm"] * vehicle.max_thrust_n
     assert thrust * math.cos(tilt) >= 1.1 * vehicle.mass_kg * vehicle.g
 
