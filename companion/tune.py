@@ -446,7 +446,8 @@ def write(vehicle_name: str, found: dict, evals: int) -> list[Path]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="companion tune", description=__doc__.splitlines()[0])
     ap.add_argument("--vehicle", choices=sorted(LOOP), default="paper")
-    ap.add_argument("--evals", type=int, default=60, help="Nelder-Mead evaluations for the FOPID [60]")
+    ap.add_argument("--evals", type=int, default=50,
+                    help="Nelder-Mead evaluations for the FOPID (the S-plane and PID searches get 3/5 of it) [50]")
     ap.add_argument("--design", choices=("frequency", "itae"), default=None,
                     help="how the FOPID / PID alone are designed [paper: frequency, z410: itae]")
     ap.add_argument("--write", action="store_true", help="write configs/gains/[<vehicle>-]{pid,fopid,fopid-splane}.yaml")

@@ -8,8 +8,9 @@
 #    a fifth of its 4.7 rad/s^2 of roll/pitch authority at half thrust, so its attitude visibly
 #    shakes; 4 rad/s^2 threw the first paper vehicle (T/W 4.08, 3.2 rad/s^2) off eq. 21's spiral
 #    in trial runs with a plain PID (errors > 100 m). On the yaw axis 1 rad/s^2 is about three
-#    times the paper vehicle's 0.35 rad/s^2 of yaw authority: its heading drifts while the noise
-#    lasts (the attitude loop corrects the thrust axis first). A Z410 (I ~ 0.012) shrugs it off:
+#    times the paper vehicle's 0.35 rad/s^2 of yaw authority: its heading, which it cannot hold on
+#    eq. 21 anyway, drifts further while the noise lasts (the attitude loop corrects the thrust
+#    axis first). A Z410 (I ~ 0.012) shrugs it off:
 #    there the wind shows;
 #  - square-wave wind 1-3 N, sign flipping every 2-5 s, in a horizontal direction drawn from the
 #    seed, over the whole run: 0.5-1.5 m/s^2 on the 2 kg paper vehicle, up to 2.1 m/s^2 (12 deg of

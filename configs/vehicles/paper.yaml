@@ -12,11 +12,11 @@
 # (15 m/s^2 per axis, 21.2 m/s^2 horizontally) must be available on top of the spiral's 25 m/s^2.
 # That needs a tilt limit of atan((25 + 21.2) / 9.8) = 78 deg (the gain files' tilt_max_deg).
 # Holding altitude there with 90 % of the thrust needs T/W >= 1 / (0.9 cos 78 deg) = 5.34; 6.0
-# leaves 12 % of vertical thrust to spare, and on the spiral 4.3 rad/s^2 of roll/pitch authority.
-# The first choice was T/W 4.08 with a 72 deg tilt limit: 2.1 rad/s^2 on the spiral against the
-# paper disturbance's 1 rad/s^2 of attitude noise. That vehicle gives a Table-2 ratio of 0.70-0.83,
-# this one 0.466, and other assumptions 0.47-1.0. The result depends on this file more than on
-# anything else; see docs/tuning.md, "The assumed vehicle".
+# leaves 12 % of vertical thrust to spare. On the spiral the rotors give 4.3 rad/s^2 of roll/pitch
+# torque without cutting thrust. The first choice was T/W 4.08 with a 72 deg tilt limit: 2.1
+# rad/s^2 there, against the paper disturbance's 1 rad/s^2 of attitude noise. That vehicle gives
+# a Table-2 ratio of 0.70-0.83, this one 0.466, other assumptions 0.47-1.0: the result depends on
+# this file more than on anything else (docs/tuning.md, "The assumed vehicle").
 # The eq. 7/8 model has no motor dynamics, hence motor_tau_s = 0 and idle speed 0.
 notes: "ASSUMED textbook parameter set (m, l, I, K1..K6, g); b, d, rotor limits chosen for T/W 6.0."
 name: paper
