@@ -200,12 +200,9 @@ def _rotate_f(q, vx: float, vy: float, vz: float) -> tuple[float, float, float]:
 
 def feedforward_body(q, omega_earth, rate_max) -> tuple[float, float, float]:
     """The reference angular velocity ``omega_earth`` (rad/s, earth frame) in the body frame of
-    the attitude ``q`` (``R(q)^T omega``), each axis clipped to ``rate_max`` (rad/s)."""
-    w, x, y, z = (float(c) for c in q)
-    vx, vy, vz = omega_earth
-    bx = (1.0 - 2.0 * (y * y + z * z)) * vx + 2.0 * (x * y + w * z) * vy + 2.0 * (x * z - w * y) * vz
-    by = 2.0 * (x * y - w * z) * vx + (1.0 - 2.0 * (x * x + z * z)) * vy + 2.0 * (y * z + w * x) * vz
-    bz = 2.0 * (x * z + w * y) * vx + 2.0 * (y * z - w * x) * vy + (1.0 - 2.0 * (x * x + y * y)) * vz
+    the attitude ``q`` (``R(q)^T omega = R(q*) omega``), each axis clipped to ``rate_max`` (rad/s)."""
+    w, x, y, z = q
+    bx, by, bz = _rotate_f((w, -x, -y, -z), *omega_earth)
     rx, ry, rz = rate_max
     return (max(-rx, min(rx, bx)), max(-ry, min(ry, by)), max(-rz, min(rz, bz)))
 
