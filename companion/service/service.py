@@ -844,17 +844,22 @@ class FlightService:
         if self.verdict is not None:
             raise _Aborted()
 
+    async def _command_or_warn(self, what: str, command) -> None:
+        """Send one end-of-flight command: a vehicle the pilot has taken aborts the finish; a link
+        error is logged as a warning and the finish goes on (it then waits for the result)."""
+        try:
+            await command()
+        except NotOurs:
+            raise _Aborted() from None
+        except LinkError as exc:
+            self.event("warning", what=what, error=str(exc))
+
     async def _finish(self) -> int:
         """End of a normal flight: HOLD; LAND only once the heartbeat shows that HOLD; disarm only
         on the ground. Returns the exit code; never commands a vehicle the pilot has taken."""
         cfg = self.cfg
         hold = self._ap_mode("HOLD")
-        try:
-            await self._cmd_hold()
-        except NotOurs:
-            raise _Aborted() from None
-        except LinkError as exc:
-            self.event("warning", what="hold", error=str(exc))
+        await self._command_or_warn("hold", self._cmd_hold)
         try:
             await self._wait_for(f"the heartbeat to show {hold}",
                                  lambda: self._taken_over or self._mode_is("HOLD"), 3.0)
@@ -896,12 +901,7 @@ class FlightService:
                 self.event("warning", what="no touchdown", landed_state=self.snap.landed_state)
                 return EXIT_ERROR
             self.event("warning", what="on the ground but not disarmed; disarming")
-            try:
-                await self._cmd_disarm()
-            except NotOurs:
-                raise _Aborted() from None
-            except LinkError as exc:
-                self.event("warning", what="disarm", error=str(exc))
+            await self._command_or_warn("disarm", self._cmd_disarm)
         self._check_taken()
         disarmed = bool(self.snap.mode and not self.snap.mode.armed)
         self._landed_ok = disarmed
