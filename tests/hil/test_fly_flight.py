@@ -75,20 +75,31 @@ def test_companion_fly_spiral_flies_the_whole_40_s_simulated_spiral_lands_and_ex
     assert (tmp_path / "fig" / "fig04_path_3d.png").is_file()
 
 
-@pytest.mark.timeout(120)
-def test_sigterm_mid_flight_holds_exits_zero_within_2_s_and_leaves_a_complete_log(tmp_path):
-    # GIVEN `companion fly` on the simulated vehicle, tracking the spiral
+def _start_fly_until(tmp_path, trajectory: str, marker: str, timeout_s: float) -> subprocess.Popen:
+    """Start `companion fly --trajectory TRAJECTORY --json` on the bundled plant and read its
+    stderr until a line contains ``marker`` (or the stream ends, or ``timeout_s`` passes)."""
     s = settings_file(tmp_path)
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-m", "companion", "fly", "--trajectory", "spiral",
+    proc = subprocess.Popen([sys.executable, "-m", "companion", "fly", "--trajectory", trajectory,
                              "--config", str(s), "--json"], cwd=str(REPO), env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        t_end = time.monotonic() + 90
+        t_end = time.monotonic() + timeout_s
         while time.monotonic() < t_end:
             line = proc.stderr.readline()
-            if "tracking the trajectory" in line or not line:
+            if marker in line or not line:
                 break
+    except BaseException:
+        proc.kill()
+        raise
+    return proc
+
+
+@pytest.mark.timeout(120)
+def test_sigterm_mid_flight_holds_exits_zero_within_2_s_and_leaves_a_complete_log(tmp_path):
+    # GIVEN `companion fly` on the simulated vehicle, tracking the spiral
+    proc = _start_fly_until(tmp_path, "spiral", "tracking the trajectory", 90)
+    try:
         time.sleep(2.0)
         # WHEN it gets SIGTERM
         t0 = time.monotonic()
@@ -117,17 +128,8 @@ def test_sigterm_mid_flight_holds_exits_zero_within_2_s_and_leaves_a_complete_lo
 
 def test_sigterm_while_the_bundled_plant_starts_exits_zero_with_a_summary_and_no_plant_left(tmp_path):
     # GIVEN `companion fly` on the simulated vehicle, just starting its bundled plant
-    s = settings_file(tmp_path)
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-m", "companion", "fly", "--trajectory", "hover",
-                             "--config", str(s), "--json"], cwd=str(REPO), env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _start_fly_until(tmp_path, "hover", "SIMULATED", 60)
     try:
-        t_end = time.monotonic() + 60
-        while time.monotonic() < t_end:
-            line = proc.stderr.readline()
-            if "SIMULATED" in line or not line:
-                break
         # WHEN it gets SIGTERM before any flight
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=20)
