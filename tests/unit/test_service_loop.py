@@ -204,6 +204,19 @@ def make_service(cfg, link, duration_s=1.0, fail_at=None):
     return svc, ctl
 
 
+def once_tracking(svc, link, after_s, act):
+    """Make ``link`` call ``act(link)`` once, from the first setpoint sent after ``after_s`` of
+    tracking; returns a dict that then holds the monotonic time ``"t"`` just before the act."""
+    done = {}
+
+    def hook(lk, fields):
+        if "t" not in done and svc.phase == Phase.TRACKING and svc._traj_time() > after_s:
+            done["t"] = time.monotonic()
+            act(lk)
+
+    link.on_setpoint = hook
+    return done
+
 async def fly(svc, link, timeout_s=15.0):
     try:
         return await asyncio.wait_for(svc.run(install_signals=False), timeout_s)
@@ -271,12 +284,7 @@ async def test_leaving_offboard_stops_the_stream_at_once_and_never_switches_back
 async def test_stale_position_levels_the_vehicle_at_hover_thrust_then_asks_for_hold():
     link = FakeLink()
     svc, _ = make_service(settings(), link, duration_s=3.0)
-
-    def stall(lk, fields):
-        if svc.phase == Phase.TRACKING and svc._traj_time() > 0.3:
-            lk.position_on = False
-
-    link.on_setpoint = stall
+    once_tracking(svc, link, 0.3, lambda lk: setattr(lk, "position_on", False))
     res = await fly(svc, link)
     assert res.exit_code == EXIT_FAILSAFE
     assert res.failsafes[0]["failsafe"] == "stale_telemetry"
@@ -294,12 +302,7 @@ async def test_stale_position_levels_the_vehicle_at_hover_thrust_then_asks_for_h
 async def test_a_non_finite_position_is_never_sent_on_and_hold_is_asked_for():
     link = FakeLink()
     svc, _ = make_service(settings(), link, duration_s=3.0)
-
-    def corrupt(lk, fields):
-        if svc.phase == Phase.TRACKING and svc._traj_time() > 0.3:
-            lk.p = np.array([math.nan, 0.0, -2.5])
-
-    link.on_setpoint = corrupt
+    once_tracking(svc, link, 0.3, lambda lk: setattr(lk, "p", np.array([math.nan, 0.0, -2.5])))
     res = await fly(svc, link)
     assert res.exit_code == EXIT_FAILSAFE
     assert res.failsafes[0]["failsafe"] == "non_finite"
@@ -321,12 +324,7 @@ async def test_an_exception_in_the_control_step_asks_for_hold_and_exits_with_an_
 async def test_a_geofence_breach_asks_for_hold():
     link = FakeLink()
     svc, _ = make_service(settings(), link, duration_s=3.0)
-
-    def drift(lk, fields):
-        if svc.phase == Phase.TRACKING and svc._traj_time() > 0.3:
-            lk.p = np.array([25.0, 0.0, -2.5])
-
-    link.on_setpoint = drift
+    once_tracking(svc, link, 0.3, lambda lk: setattr(lk, "p", np.array([25.0, 0.0, -2.5])))
     res = await fly(svc, link)
     assert res.exit_code == EXIT_FAILSAFE
     assert res.failsafes[0]["failsafe"] == "geofence"
@@ -336,14 +334,7 @@ async def test_a_geofence_breach_asks_for_hold():
 async def test_heartbeat_loss_stops_the_stream_sends_no_command_and_exits_after_the_set_time():
     link = FakeLink()
     svc, _ = make_service(settings(), link, duration_s=4.0)
-    t_cut = {}
-
-    def cut(lk, fields):
-        if svc.phase == Phase.TRACKING and svc._traj_time() > 0.2 and "t" not in t_cut:
-            lk.heartbeat_on = False
-            t_cut["t"] = time.monotonic()
-
-    link.on_setpoint = cut
+    t_cut = once_tracking(svc, link, 0.2, lambda lk: setattr(lk, "heartbeat_on", False))
     t0 = time.monotonic()
     res = await fly(svc, link)
     assert res.exit_code == EXIT_LINK_LOST
@@ -356,14 +347,7 @@ async def test_heartbeat_loss_stops_the_stream_sends_no_command_and_exits_after_
 async def test_a_stop_request_mid_flight_asks_for_hold_and_exits_zero_quickly():
     link = FakeLink()
     svc, _ = make_service(settings(), link, duration_s=5.0)
-    asked = {}
-
-    def stop(lk, fields):
-        if svc.phase == Phase.TRACKING and svc._traj_time() > 0.3 and "t" not in asked:
-            asked["t"] = time.monotonic()
-            svc.request_stop("SIGTERM")
-
-    link.on_setpoint = stop
+    asked = once_tracking(svc, link, 0.3, lambda lk: svc.request_stop("SIGTERM"))
     res = await fly(svc, link)
     t_end = time.monotonic()
     assert res.exit_code == EXIT_OK and "SIGTERM" in res.reason
@@ -548,15 +532,12 @@ async def test_a_disarm_while_streaming_stops_the_stream_and_sends_no_command():
     # GIVEN a pilot who kills the motors mid-trajectory
     link = RecordingLink()
     svc, _ = make_service(settings(), link, duration_s=3.0)
-    killed = {}
 
-    def kill(lk, fields):
-        if svc.phase == Phase.TRACKING and svc._traj_time() > 0.3 and "t" not in killed:
-            lk.armed = False
-            lk.heartbeat()
-            killed["t"] = time.monotonic()
+    def kill(lk):
+        lk.armed = False
+        lk.heartbeat()
 
-    link.on_setpoint = kill
+    killed = once_tracking(svc, link, 0.3, kill)
     # WHEN the service flies
     res = await fly(svc, link)
     # THEN it stops streaming at once, sends no command, and exits 4
