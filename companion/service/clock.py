@@ -11,14 +11,19 @@ Everything in the flight service that needs the time asks a :class:`Clock`; noth
   flight takes as long as its computation, and the same input gives the same output bit for bit.
 
 A link (:mod:`companion.service.link`) stamps each message with ``clock.now()`` (or, in replay,
-with its recorded arrival time on the same virtual clock).
+with its recorded arrival time on the same virtual clock). A link that stamps on another thread
+(MAVSDK's callback threads) takes :func:`stamper`: the same clock, callable from any thread.
+
+Two real-time readings are not the clock and never steer anything: :func:`perf_s` measures how
+long computation took (``compute_s``, the send latency in the flight log and ``companion bench``),
+and :func:`monotonic_s` times work off the event loop (the log writer thread's flushes).
 """
 from __future__ import annotations
 
 import asyncio
 import selectors
 import time
-from typing import Protocol
+from typing import Callable, Protocol
 
 
 class Clock(Protocol):
@@ -53,6 +58,29 @@ class LoopClock:
 
     async def sleep(self, delay_s: float) -> None:
         await asyncio.sleep(delay_s)
+
+
+def stamper(clock: Clock) -> Callable[[], float]:
+    """A function that any thread may call and that reads the same time as ``clock.now()``.
+
+    Call it on the event loop's thread (it captures the running loop). For a :class:`LoopClock` it
+    is the loop's own ``time``: on the default loop that is ``time.monotonic()`` (a pure call, safe
+    from any thread), on a :class:`VirtualTimeLoop` it reads the virtual time. Another clock (one a
+    replay brings) is called as it is.
+    """
+    if isinstance(clock, LoopClock):
+        return asyncio.get_running_loop().time
+    return clock.now
+
+
+def perf_s() -> float:
+    """Real seconds of a high-resolution counter, to measure computation; never for control."""
+    return time.perf_counter()
+
+
+def monotonic_s() -> float:
+    """Real monotonic seconds, for timing work off the event loop (threads); never for control."""
+    return time.monotonic()
 
 
 class _VirtualSelector(selectors.BaseSelector):

@@ -28,9 +28,10 @@ import struct
 import threading
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from companion.report import CsvLog
+from companion.service.clock import monotonic_s
 
 
 def utc_dirname(now: _dt.datetime | None = None) -> str:
@@ -75,7 +76,7 @@ def _finite_or_none(x):
 class EventLog:
     """JSON lines, flushed each line; ``t_s`` is the service clock (monotonic) and ``utc`` wall time."""
 
-    def __init__(self, path: Path, clock=time.monotonic):
+    def __init__(self, path: Path, clock=monotonic_s):
         self.path = Path(path)
         self._f = open(self.path, "w", buffering=1, encoding="utf-8")
         self._clock = clock
@@ -173,7 +174,7 @@ class TlogWriter:
                 pass
 
     def _run(self) -> None:
-        last_flush = time.monotonic()
+        last_flush = monotonic_s()
         last_sync = last_flush
         while True:
             try:
@@ -190,7 +191,7 @@ class TlogWriter:
                     self.written += 1
                 except Exception:       # an unknown message or a field pymavlink refuses
                     self.failed += 1
-            now = time.monotonic()
+            now = monotonic_s()
             if now - last_flush >= self._flush_s:
                 try:
                     self._f.flush()
@@ -214,10 +215,12 @@ class FlightLog:
     """The four files of one flight."""
 
     def __init__(self, root: str | os.PathLike, columns: Sequence[str], dialect: str = "common",
-                 now: _dt.datetime | None = None):
+                 now: _dt.datetime | None = None, clock: Callable[[], float] = monotonic_s):
         self.dir = make_flight_dir(root, now)
         self.csv = CsvLog(self.dir / "flight.csv", columns)    # companion.report's: flushed per row
-        self.events = EventLog(self.dir / "events.jsonl")
+        # events are stamped from any thread (MAVSDK's log lines too): a thread-safe time function
+        # on the service's clock (real monotonic time, or clock.stamper() of a virtual one)
+        self.events = EventLog(self.dir / "events.jsonl", clock)
         self.tlog = TlogWriter(self.dir / "flight.tlog", dialect)
         self.tlog.sync_also(self.csv._file.fileno(), self.events._f.fileno())
         self.closed = False

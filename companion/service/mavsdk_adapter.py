@@ -23,7 +23,6 @@ import asyncio
 import json
 import queue
 import threading
-import time
 from typing import AsyncIterator, Callable
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -33,6 +32,7 @@ from mavsdk.plugins.action import Action, ActionResult
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkDirectResult, MavlinkMessage
 from mavsdk.plugins.param import Param, ParamError
 
+from companion.service.clock import Clock, LoopClock, perf_s, stamper
 from companion.service.link import CommandDenied, LinkError
 
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
@@ -63,8 +63,10 @@ def restore_mavsdk_log() -> None:
 class MavsdkLink:
     """A :class:`companion.service.link.VehicleLink` on MAVSDK 4 (system id 1, component 195)."""
 
-    def __init__(self, tap: Tap | None = None, target_system: int = 1, target_component: int = 1):
+    def __init__(self, tap: Tap | None = None, target_system: int = 1, target_component: int = 1,
+                 clock: Clock | None = None):
         self.autopilot = "other"
+        self.clock = clock if clock is not None else LoopClock()   # the service's: stamps arrivals
         self.target_system = target_system
         self.target_component = target_component
         self._tap = tap
@@ -147,9 +149,10 @@ class MavsdkLink:
         loop = asyncio.get_running_loop()
         queue: asyncio.Queue = asyncio.Queue()
         sysid, compid = self.target_system, self.target_component
+        now = stamper(self.clock)          # the service's clock, callable on MAVSDK's threads
 
         def on_message(msg: MavlinkMessage, _ud) -> None:
-            rx = time.monotonic()
+            rx = now()
             if msg.system_id != sysid or msg.component_id != compid:
                 return
             try:
@@ -313,11 +316,11 @@ class MavsdkLink:
                              target_component_id=self.target_component, fields_json=json.dumps(fields))
         loop = asyncio.get_running_loop()
         fut = loop.create_future()
-        t0 = time.perf_counter()
+        t0 = perf_s()
 
         def send():
             direct.send_message(msg)
-            loop.call_soon_threadsafe(lambda: fut.done() or fut.set_result(time.perf_counter() - t0))
+            loop.call_soon_threadsafe(lambda: fut.done() or fut.set_result(perf_s() - t0))
 
         busy.submit(send)
         return await fut

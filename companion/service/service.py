@@ -6,7 +6,7 @@ The control law is the paper's (Fig. 2's outer loop with the eq. 18 FOPID-S-plan
 - one long-lived task per telemetry stream (LOCAL_POSITION_NED, ATTITUDE_QUATERNION, HEARTBEAT,
   EXTENDED_SYS_STATE, STATUSTEXT) writes a latest-value snapshot stamped with its arrival time;
 - the control loop runs from connection to the end on its own fixed-rate deadline
-  (``loop.time()``): step ``k`` is due at ``t0 + k * step_s``; a late step is logged (overrun and
+  (the injected clock, :mod:`companion.service.clock`): step ``k`` is due at ``t0 + k * step_s``; a late step is logged (overrun and
   jitter are measured), missed steps are skipped, and the controller is always updated with
   ``dt_s = step_s`` so the fractional operators stay on their fixed grid; trajectory time is the
   grid time;
@@ -38,6 +38,7 @@ import numpy as np
 
 from companion.core import quaternion as quat
 from companion.service import setpoint as sp
+from companion.service.clock import Clock, LoopClock, perf_s
 from companion.service.failsafe import (Failsafe, FailsafeConfig, Verdict, check_finite,
                                         check_geofence, check_heartbeat, check_stale)
 from companion.service.hover_thrust import FirstOrderLowPass, HoverThrustEstimator
@@ -179,8 +180,9 @@ class FlightService:
     def __init__(self, settings: ServiceSettings, link: VehicleLink, trajectory, position_loop,
                  mass_kg: float, g: float, *, attitude_loop=None, log=None,
                  notifier: SdNotifier | None = None, say: Callable[[str], None] | None = None,
-                 term_names: tuple[str, ...] = ()):
+                 term_names: tuple[str, ...] = (), clock: Clock | None = None):
         self.cfg = settings
+        self.clock = clock if clock is not None else LoopClock()
         self.link = link
         self.trajectory = trajectory
         self.loop_ctl = position_loop
@@ -234,7 +236,7 @@ class FlightService:
         self._tasks: list[asyncio.Task] = []
         self._seq_code = EXIT_OK
         self._marker_written = False
-        self._grid_t0: float | None = None  # loop.time() of grid step 0
+        self._grid_t0: float | None = None  # clock.now() of grid step 0
         self._events_off = False          # the event log failed once: not written any more
         self._csv_off = False             # flight.csv failed once: not written any more
 
@@ -499,7 +501,7 @@ class FlightService:
         self.hover.update(thr_up, s.acc_up, self.cfg.step_s)
 
     def _send(self, setp, t_made: float) -> float:
-        fields = setp.fields(int(1000 * time.monotonic()))
+        fields = setp.fields(int(1000 * self.clock.now()))
         try:
             if isinstance(setp, sp.PositionTarget):
                 self.link.send_position_target(fields)
@@ -511,7 +513,7 @@ class FlightService:
                 self.event("warning", what="setpoint not sent", error=str(exc),
                            count=self.stats.send_failures)
             return math.nan
-        latency = time.perf_counter() - t_made
+        latency = perf_s() - t_made
         self.stats.sends += 1
         self.stats.send_latency_sum_s += latency
         self.stats.send_latency_max_s = max(self.stats.send_latency_max_s, latency)
@@ -519,7 +521,7 @@ class FlightService:
 
     def _step(self, now_s: float, late_s: float) -> None:
         """One tick of the fixed-rate loop."""
-        t_start = time.perf_counter()
+        t_start = perf_s()
         cfg, s = self.cfg, self.snap
         # watchdog from the loop itself
         if now_s - self._last_watchdog >= cfg.watchdog_interval_s:
@@ -558,7 +560,7 @@ class FlightService:
             self._hold_yaw = self._yaw_now() if self.phase != Phase.FAILSAFE_LEVEL else self._hold_yaw
             self._set_phase(Phase.FAILSAFE_LEVEL)
             setp = self._level_setpoint()
-        t_made = time.perf_counter()
+        t_made = perf_s()
         latency = self._send(setp, t_made)
         self._update_hover(setp)
         compute = t_made - t_start
@@ -625,22 +627,22 @@ class FlightService:
 
     # ------------------------------------------------------------------ the loop
     async def _control_loop(self) -> None:
-        loop = asyncio.get_running_loop()
+        clock = self.clock
         step = self.cfg.step_s
         if self._grid_t0 is None:
-            self._grid_t0 = loop.time()
+            self._grid_t0 = clock.now()
             k = 0
         else:
             # a restarted loop (control-loop-2) continues the same grid, so that t_loop_s and the
             # phase timing stay right: the first step is the next one due
-            k = max(self._grid_k + 1, int(math.ceil((loop.time() - self._grid_t0) / step)))
+            k = max(self._grid_k + 1, int(math.ceil((clock.now() - self._grid_t0) / step)))
         t0 = self._grid_t0
         while not self._stop.is_set():
             due = t0 + k * step
-            delay = due - loop.time()
+            delay = due - clock.now()
             if delay > 0:
-                await asyncio.sleep(delay)
-            now = loop.time()
+                await clock.sleep(delay)
+            now = clock.now()
             late = now - due
             if late > step:                   # missed whole steps: skip them, keep the grid
                 skipped = int(late // step)
@@ -663,16 +665,15 @@ class FlightService:
     # ------------------------------------------------------------------ the sequence
     async def _wait_for(self, what: str, cond: Callable[[], bool], timeout_s: float,
                         poll_s: float = 0.05) -> None:
-        loop = asyncio.get_running_loop()
-        end = loop.time() + timeout_s
+        end = self.clock.now() + timeout_s
         while not cond():
-            if loop.time() > end:
+            if self.clock.now() > end:
                 raise LinkError(f"timed out after {timeout_s:.0f} s waiting for {what}")
-            await asyncio.sleep(poll_s)
+            await self.clock.sleep(poll_s)
 
     def _estimate_ok(self) -> bool:
         s = self.snap
-        now = time.monotonic()
+        now = self.clock.now()
         return (s.position_rx_s is not None and now - s.position_rx_s < self.cfg.failsafe.position_max_age_s * 5
                 and s.attitude_rx_s is not None and now - s.attitude_rx_s < 1.0
                 and bool(np.all(np.isfinite(s.p))) and bool(np.all(np.isfinite(s.v)))
@@ -799,7 +800,7 @@ class FlightService:
             self._take_over(f"vehicle in {self.snap.mode.mode if self.snap.mode else 'unknown'} "
                             "after the take-off, not in the mode the take-off leaves it in")
             raise _Aborted()
-        await asyncio.sleep(cfg.settle_s / 2)
+        await self.clock.sleep(cfg.settle_s / 2)
         # stream first, then ask for OFFBOARD
         self._hold_p = self.snap.p.copy()
         self._hold_yaw = self._yaw_now()
@@ -809,7 +810,7 @@ class FlightService:
         self._set_phase(Phase.PRESTREAM)
         self._streaming = True
         self.say(f"streaming setpoints for {cfg.prestream_s:.1f} s before OFFBOARD")
-        await asyncio.sleep(cfg.prestream_s)
+        await self.clock.sleep(cfg.prestream_s)
         self._check_abort()
         # the vehicle must still be in the mode the take-off left it in (else the pilot has it)
         if not (self.snap.mode is not None and self.snap.mode.mode in self._our_modes):
@@ -877,7 +878,7 @@ class FlightService:
         if not cfg.land_at_end:
             self.reason = "trajectory flown; vehicle left in HOLD"
             return EXIT_OK
-        await asyncio.sleep(cfg.settle_s)
+        await self.clock.sleep(cfg.settle_s)
         self._check_taken()
         if not self._mode_is("HOLD"):
             self._take_over(f"vehicle in {self.snap.mode.mode if self.snap.mode else 'unknown'} "
@@ -926,7 +927,7 @@ class FlightService:
                 f"an earlier flight attempt did not end with a clean landing ({marker}: {before}); "
                 "check the vehicle, then clear it with `companion fly --clear-attempt` (or delete "
                 "the file) before the service may arm again")
-        info = {"pid": os.getpid(), "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        info = {"pid": os.getpid(), "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(self.clock.wall())),
                 "log_dir": str(self.log.dir) if self.log is not None and hasattr(self.log, "dir") else None}
         try:
             marker.parent.mkdir(parents=True, exist_ok=True)
@@ -967,9 +968,9 @@ class FlightService:
             self._streaming = False
             self.say("heartbeat lost: setpoints stopped so that the autopilot's offboard-loss failsafe "
                      f"takes over; exiting in {cfg.failsafe.heartbeat_exit_s:.0f} s")
-            await asyncio.sleep(cfg.failsafe.heartbeat_exit_s)
+            await self.clock.sleep(cfg.failsafe.heartbeat_exit_s)
             back = self.snap.heartbeat_rx_s is not None and \
-                time.monotonic() - self.snap.heartbeat_rx_s < cfg.failsafe.heartbeat_timeout_s
+                self.clock.now() - self.snap.heartbeat_rx_s < cfg.failsafe.heartbeat_timeout_s
             self.event("heartbeat_exit", link_back=back,
                        mode=self.snap.mode.mode if self.snap.mode else None)
             self.reason = "heartbeat lost" + (" (link back; vehicle left to the autopilot)" if back else "")
@@ -1016,7 +1017,7 @@ class FlightService:
         taken, or that the service did not arm."""
         cfg = self.cfg
         mode = "LAND" if cfg.on_signal == "land" else "HOLD"
-        deadline = time.monotonic() + cfg.signal_grace_s
+        deadline = self.clock.now() + cfg.signal_grace_s
         if self._arm_requested and not self._taken_over and not (self.snap.mode and self.snap.mode.armed):
             # the arm command may still be on its way: look for it briefly
             with contextlib.suppress(LinkError):
@@ -1041,7 +1042,7 @@ class FlightService:
                     await asyncio.wait_for(self._set_mode(mode), cfg.signal_grace_s)
                     if self._in_offboard_ever:
                         await asyncio.wait_for(self._left_offboard.wait(),
-                                               max(deadline - time.monotonic(), 0.05))
+                                               max(deadline - self.clock.now(), 0.05))
             except (LinkError, asyncio.TimeoutError) as exc:
                 self.event("warning", what=f"{action} on signal not confirmed", error=str(exc))
         self._streaming = False

@@ -2,11 +2,13 @@
 
 The fake stands in for MAVSDK + autopilot only to make these behaviours quick and exact to observe
 (what was sent, and when); the same failsafes are flown against the real plant over MAVSDK in
-tests/hil/test_fly_failsafes.py. Each test runs a second or two of real time (asyncio sleeps).
+tests/hil/test_fly_failsafes.py. Each flight runs on virtual time (companion.service.clock's
+VirtualTimeLoop): the service's clock and the fake's stamps jump from timer to timer, so a flight
+takes as long as its computation, and every time below is exact (the same run, bit for bit).
 """
 import asyncio
+import functools
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +18,7 @@ from companion.core import controllers
 from companion.core import quaternion as quat
 from companion.core.position_loop import PositionLoop
 from companion.service import setpoint as sp
+from companion.service.clock import run_virtual
 from companion.service.failsafe import FailsafeConfig
 from companion.service.link import LinkError
 from companion.service.modes import PX4_MAIN_AUTO
@@ -26,6 +29,19 @@ OFFBOARD = 0x60000
 POSCTL = 0x30000
 HOLD = (PX4_MAIN_AUTO << 16) | (3 << 24)
 LAND = (PX4_MAIN_AUTO << 16) | (6 << 24)
+
+
+def now():
+    """The flight's clock (the running loop's virtual time), as the service and the fake read it."""
+    return asyncio.get_running_loop().time()
+
+
+def on_virtual_time(test):
+    """Run an async test (its flight) on a fresh VirtualTimeLoop."""
+    @functools.wraps(test)
+    def run(*args, **kwargs):
+        return run_virtual(test(*args, **kwargs))
+    return run
 
 
 @dataclass(frozen=True)
@@ -54,8 +70,8 @@ class FakeLink:
 
     def __init__(self):
         self.subs = {}
-        self.sent = []              # (monotonic time, fields)
-        self.commands = []          # (monotonic time, command, params)
+        self.sent = []              # (clock time, fields)
+        self.commands = []          # (clock time, command, params)
         self.custom_mode = POSCTL
         self.armed = False
         self.p = np.zeros(3)
@@ -71,7 +87,7 @@ class FakeLink:
 
     def publish(self, name, fields):
         for q in self.subs.get(name, []):
-            q.put_nowait((time.monotonic(), dict(fields)))
+            q.put_nowait((now(), dict(fields)))
 
     def heartbeat(self):
         self.publish("HEARTBEAT", {"type": 2, "autopilot": 12, "custom_mode": self.custom_mode,
@@ -102,12 +118,12 @@ class FakeLink:
             self.subs[name].remove(q)
 
     def send_attitude_target(self, fields):
-        self.sent.append((time.monotonic(), fields))
+        self.sent.append((now(), fields))
         if self.on_setpoint:
             self.on_setpoint(self, fields)
 
     async def command_long(self, command, params=(), timeout_s=5.0):
-        self.commands.append((time.monotonic(), command, tuple(params)))
+        self.commands.append((now(), command, tuple(params)))
         if command == 176:
             main, sub = int(params[1]), int(params[2])
             self.custom_mode = (main << 16) | (sub << 24)
@@ -206,12 +222,12 @@ def make_service(cfg, link, duration_s=1.0, fail_at=None):
 
 def once_tracking(svc, link, after_s, act):
     """Make ``link`` call ``act(link)`` once, from the first setpoint sent after ``after_s`` of
-    tracking; returns a dict that then holds the monotonic time ``"t"`` just before the act."""
+    tracking; returns a dict that then holds the clock time ``"t"`` just before the act."""
     done = {}
 
     def hook(lk, fields):
         if "t" not in done and svc.phase == Phase.TRACKING and svc._traj_time() > after_s:
-            done["t"] = time.monotonic()
+            done["t"] = now()
             act(lk)
 
     link.on_setpoint = hook
@@ -230,6 +246,7 @@ def all_finite(fields):
     return all(math.isfinite(v) for v in vals)
 
 
+@on_virtual_time
 async def test_a_normal_flight_streams_before_offboard_tracks_holds_lands_and_exits_zero():
     # GIVEN a vehicle that does what it is asked
     link = FakeLink()
@@ -249,6 +266,7 @@ async def test_a_normal_flight_streams_before_offboard_tracks_holds_lands_and_ex
     assert all(all_finite(f) and 0.08 <= f["thrust"] <= 0.9 for _, f in link.sent)
 
 
+@on_virtual_time
 async def test_the_controller_always_steps_on_its_fixed_grid():
     link = FakeLink()
     svc, ctl = make_service(settings(), link)
@@ -256,6 +274,7 @@ async def test_the_controller_always_steps_on_its_fixed_grid():
     assert ctl.dts and set(ctl.dts) == {0.01}
 
 
+@on_virtual_time
 async def test_leaving_offboard_stops_the_stream_at_once_and_never_switches_back():
     # GIVEN a pilot who flips to POSCTL half-way through the trajectory
     link = FakeLink()
@@ -265,7 +284,7 @@ async def test_leaving_offboard_stops_the_stream_at_once_and_never_switches_back
     def pilot(lk, fields):
         if svc.phase == Phase.TRACKING and "t" not in flipped and svc._traj_time() > 0.5:
             lk.custom_mode = POSCTL
-            flipped["t"] = time.monotonic()
+            flipped["t"] = now()
             lk.heartbeat()          # the heartbeat is on its way: the service sees it next
 
     link.on_setpoint = pilot
@@ -281,6 +300,7 @@ async def test_leaving_offboard_stops_the_stream_at_once_and_never_switches_back
         [m for m in link.modes_asked()] == [(6, 0)]
 
 
+@on_virtual_time
 async def test_stale_position_levels_the_vehicle_at_hover_thrust_then_asks_for_hold():
     link = FakeLink()
     svc, _ = make_service(settings(), link, duration_s=3.0)
@@ -299,6 +319,7 @@ async def test_stale_position_levels_the_vehicle_at_hover_thrust_then_asks_for_h
     assert (4, 3) in link.modes_asked()
 
 
+@on_virtual_time
 async def test_a_non_finite_position_is_never_sent_on_and_hold_is_asked_for():
     link = FakeLink()
     svc, _ = make_service(settings(), link, duration_s=3.0)
@@ -310,6 +331,7 @@ async def test_a_non_finite_position_is_never_sent_on_and_hold_is_asked_for():
     assert (4, 3) in link.modes_asked()
 
 
+@on_virtual_time
 async def test_an_exception_in_the_control_step_asks_for_hold_and_exits_with_an_error():
     link = FakeLink()
     cfg = settings()
@@ -321,6 +343,7 @@ async def test_an_exception_in_the_control_step_asks_for_hold_and_exits_with_an_
     assert all(all_finite(f) for _, f in link.sent)
 
 
+@on_virtual_time
 async def test_a_geofence_breach_asks_for_hold():
     link = FakeLink()
     svc, _ = make_service(settings(), link, duration_s=3.0)
@@ -331,11 +354,12 @@ async def test_a_geofence_breach_asks_for_hold():
     assert (4, 3) in link.modes_asked()
 
 
+@on_virtual_time
 async def test_heartbeat_loss_stops_the_stream_sends_no_command_and_exits_after_the_set_time():
     link = FakeLink()
     svc, _ = make_service(settings(), link, duration_s=4.0)
     t_cut = once_tracking(svc, link, 0.2, lambda lk: setattr(lk, "heartbeat_on", False))
-    t0 = time.monotonic()
+    t0 = now()
     res = await fly(svc, link)
     assert res.exit_code == EXIT_LINK_LOST
     assert res.failsafes[0]["failsafe"] == "heartbeat_lost"
@@ -344,17 +368,19 @@ async def test_heartbeat_loss_stops_the_stream_sends_no_command_and_exits_after_
     assert not [c for t, c, _ in link.commands if t > t_cut["t"]]
 
 
+@on_virtual_time
 async def test_a_stop_request_mid_flight_asks_for_hold_and_exits_zero_quickly():
     link = FakeLink()
     svc, _ = make_service(settings(), link, duration_s=5.0)
     asked = once_tracking(svc, link, 0.3, lambda lk: svc.request_stop("SIGTERM"))
     res = await fly(svc, link)
-    t_end = time.monotonic()
+    t_end = now()
     assert res.exit_code == EXIT_OK and "SIGTERM" in res.reason
     assert (4, 3) in link.modes_asked()
     assert t_end - asked["t"] < 2.0
 
 
+@on_virtual_time
 async def test_a_vehicle_armed_before_the_service_started_is_not_taken_over():
     # GIVEN a vehicle already armed and flying (e.g. the service was restarted by its watchdog)
     link = FakeLink()
@@ -385,31 +411,31 @@ class RecordingLink(FakeLink):
         self.publish("EXTENDED_SYS_STATE", {"vtol_state": 0, "landed_state": self.landed_state})
 
     async def arm(self):
-        self.actions.append((time.monotonic(), "arm"))
+        self.actions.append((now(), "arm"))
         await super().arm()
 
     async def takeoff(self, altitude_m):
-        self.actions.append((time.monotonic(), "takeoff"))
+        self.actions.append((now(), "takeoff"))
         self.landed_state = 2
         await super().takeoff(altitude_m)
 
     async def hold(self):
-        self.actions.append((time.monotonic(), "hold"))
+        self.actions.append((now(), "hold"))
         await super().hold()
 
     async def land(self):
-        self.actions.append((time.monotonic(), "land"))
+        self.actions.append((now(), "land"))
         await super().land()
 
     async def disarm(self):
-        self.actions.append((time.monotonic(), "disarm"))
+        self.actions.append((now(), "disarm"))
         await super().disarm()
 
     def pilot(self, custom_mode):
         """The pilot flips the mode switch; the heartbeat shows it."""
         self.custom_mode = custom_mode
         self.heartbeat()
-        return time.monotonic()
+        return now()
 
     def commands_176(self):
         return [p for _, c, p in self.commands if c == MAV_CMD_DO_SET_MODE]
@@ -421,6 +447,7 @@ class RecordingLink(FakeLink):
         return cmds, acts
 
 
+@on_virtual_time
 async def test_a_pilot_takeover_before_offboard_gets_no_offboard_request_and_exit_4():
     # GIVEN a pilot who flips to POSCTL as soon as the service streams its first setpoint after
     # the take-off (before it asks for OFFBOARD)
@@ -444,6 +471,7 @@ async def test_a_pilot_takeover_before_offboard_gets_no_offboard_request_and_exi
     assert not res.completed
 
 
+@on_virtual_time
 async def test_a_pilot_takeover_during_the_take_off_gets_no_hold_and_exit_4():
     # GIVEN a take-off that never reaches its altitude because the pilot takes over in the climb
     link = RecordingLink()
@@ -451,7 +479,7 @@ async def test_a_pilot_takeover_during_the_take_off_gets_no_hold_and_exit_4():
     flipped = {}
 
     async def climb_then_pilot(altitude_m):
-        link.actions.append((time.monotonic(), "takeoff"))
+        link.actions.append((now(), "takeoff"))
         link.custom_mode = TAKEOFF
         link.heartbeat()
         await asyncio.sleep(0.3)
@@ -466,6 +494,7 @@ async def test_a_pilot_takeover_during_the_take_off_gets_no_hold_and_exit_4():
     assert link.sent == []
 
 
+@on_virtual_time
 async def test_a_takeover_after_the_trajectory_gets_no_land_and_no_disarm_and_exit_4():
     # GIVEN a pilot who flips to POSCTL while the service holds the trajectory's end point,
     # and a HOLD the vehicle ignores (the pilot's switch wins)
@@ -478,7 +507,7 @@ async def test_a_takeover_after_the_trajectory_gets_no_land_and_no_disarm_and_ex
             flipped["t"] = lk.pilot(POSCTL)
 
     async def hold_ignored():
-        link.actions.append((time.monotonic(), "hold"))
+        link.actions.append((now(), "hold"))
 
     link.on_setpoint = pilot
     link.hold = hold_ignored
@@ -491,13 +520,14 @@ async def test_a_takeover_after_the_trajectory_gets_no_land_and_no_disarm_and_ex
     assert link.armed
 
 
+@on_virtual_time
 async def test_land_is_sent_only_once_the_heartbeat_shows_the_hold_asked_for():
     # GIVEN a vehicle that accepts HOLD but whose heartbeat keeps showing OFFBOARD
     link = RecordingLink()
     svc, _ = make_service(settings(), link)
 
     async def hold_not_taken():
-        link.actions.append((time.monotonic(), "hold"))
+        link.actions.append((now(), "hold"))
 
     link.hold = hold_not_taken
     # WHEN the service finishes the trajectory
@@ -508,13 +538,14 @@ async def test_land_is_sent_only_once_the_heartbeat_shows_the_hold_asked_for():
     assert res.exit_code != EXIT_OK and "not landed" in res.reason
 
 
+@on_virtual_time
 async def test_no_disarm_is_sent_while_the_vehicle_is_not_on_the_ground():
     # GIVEN a LAND that never touches down (still in the air after land_timeout_s)
     link = RecordingLink()
     svc, _ = make_service(settings(land_timeout_s=0.5), link)
 
     async def land_slowly():
-        link.actions.append((time.monotonic(), "land"))
+        link.actions.append((now(), "land"))
         link.custom_mode = LAND
         link.landed_state = 2
         link.extended_state()
@@ -528,6 +559,7 @@ async def test_no_disarm_is_sent_while_the_vehicle_is_not_on_the_ground():
     assert res.exit_code == 1 and "LAND" in res.reason
 
 
+@on_virtual_time
 async def test_a_disarm_while_streaming_stops_the_stream_and_sends_no_command():
     # GIVEN a pilot who kills the motors mid-trajectory
     link = RecordingLink()
@@ -546,6 +578,7 @@ async def test_a_disarm_while_streaming_stops_the_stream_and_sends_no_command():
     assert link.after(killed["t"]) == ([], [])
 
 
+@on_virtual_time
 async def test_a_stop_after_a_pilot_takeover_sends_no_mode_command():
     # GIVEN a pilot who has taken the vehicle while a failsafe (stale telemetry) was being handled
     link = RecordingLink()
@@ -566,6 +599,7 @@ async def test_a_stop_after_a_pilot_takeover_sends_no_mode_command():
     assert link.after(flipped["t"]) == ([], [])
 
 
+@on_virtual_time
 async def test_a_stop_during_the_arm_command_disarms_the_vehicle_on_the_ground():
     # GIVEN an arm command that takes a while, and a SIGTERM while it is on its way
     link = RecordingLink()
@@ -576,7 +610,7 @@ async def test_a_stop_during_the_arm_command_disarms_the_vehicle_on_the_ground()
         link.heartbeat()
 
     async def slow_arm():
-        link.actions.append((time.monotonic(), "arm"))
+        link.actions.append((now(), "arm"))
         link.extended_state()
         svc.request_stop("SIGTERM")
         # the command is on its way (cancelling the wait does not recall it)
@@ -593,6 +627,7 @@ async def test_a_stop_during_the_arm_command_disarms_the_vehicle_on_the_ground()
 
 
 # ---------------------------------------------------------------------- the flight-attempt marker
+@on_virtual_time
 async def test_the_attempt_marker_is_written_before_arming_and_removed_after_a_clean_landing(tmp_path):
     # GIVEN a service that keeps a flight-attempt marker
     marker = tmp_path / "state" / "flight-attempt"
@@ -614,6 +649,7 @@ async def test_the_attempt_marker_is_written_before_arming_and_removed_after_a_c
     assert not marker.exists()
 
 
+@on_virtual_time
 async def test_a_restarted_service_refuses_to_arm_until_the_operator_clears_the_marker(tmp_path):
     from argparse import Namespace
 
@@ -641,6 +677,7 @@ async def test_a_restarted_service_refuses_to_arm_until_the_operator_clears_the_
     assert res3.exit_code == EXIT_OK, res3.reason
 
 
+@on_virtual_time
 async def test_the_position_loop_clips_thrust_at_the_gate_limits_of_the_live_hover_estimate():
     # GIVEN a position loop built from a vehicle file's hover guess (0.6) while the autopilot's
     # MPC_THR_HOVER (the live estimate's start) is 0.42, and a controller that wants full thrust
@@ -693,6 +730,7 @@ class ArduLink(RecordingLink):
         raise LinkError("no such parameter")
 
 
+@on_virtual_time
 async def test_arducopter_keeping_a_stale_setpoint_longer_than_the_limit_is_refused_before_arming():
     # GIVEN an ArduCopter with the default GUID_TIMEOUT of 3 s (a stalled loop's last setpoint
     # would be flown for 3 s) and the default limit of 1 s
@@ -736,6 +774,7 @@ class FullDiskLog:
         outer.said = []
 
 
+@on_virtual_time
 async def test_a_full_disk_turns_the_logs_off_and_the_flight_goes_on():
     # GIVEN a log whose rows and events fail with ENOSPC early in the flight
     link = RecordingLink()
@@ -754,6 +793,7 @@ async def test_a_full_disk_turns_the_logs_off_and_the_flight_goes_on():
     assert any("flight.csv failed" in t for t in said) and any("event log failed" in t for t in said)
 
 
+@on_virtual_time
 async def test_a_connection_that_never_opens_is_given_up_after_the_connect_timeout(monkeypatch):
     # GIVEN a MAVSDK whose add_any_connection never returns (a serial port that hangs on open)
     import threading
@@ -780,6 +820,7 @@ async def test_a_connection_that_never_opens_is_given_up_after_the_connect_timeo
     # THEN it gets a LinkError (exit 1 with a message), not a hang
 
 
+@on_virtual_time
 async def test_a_restarted_control_loop_continues_the_same_grid():
     # GIVEN a watchdog notifier that breaks once mid-flight (the control loop dies and the service
     # starts a second loop to hold) and that records the grid step at each call
@@ -814,6 +855,7 @@ async def test_a_restarted_control_loop_continues_the_same_grid():
     assert all(b > a for a, b in zip(grid, grid[1:])), grid
 
 
+@on_virtual_time
 async def test_a_stop_during_a_connect_that_swallows_the_cancellation_never_arms():
     # GIVEN a connect that does not honour cancellation (as MAVSDK's can), and a SIGTERM during it
     link = RecordingLink()
