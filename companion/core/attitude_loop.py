@@ -23,6 +23,8 @@ import math
 
 import numpy as np
 
+from companion.core.errors import NonFiniteError
+
 #: PX4's default MC_ROLL_P, MC_PITCH_P, MC_YAW_P (1/s): attitude error (rad) -> rate command (rad/s)
 PX4_ATTITUDE_P = (6.5, 6.5, 2.8)
 
@@ -106,7 +108,7 @@ def _floats(name: str, x, n: int) -> list[float]:
     if len(vals) != n:
         raise ValueError(f"{name} must have {n} components, got {len(vals)}")
     if not math.isfinite(math.fsum(abs(c) for c in vals)):
-        raise ValueError(f"{name} must be finite, got {vals}")
+        raise NonFiniteError(name, vals)
     return vals
 
 

@@ -11,6 +11,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from companion.core.errors import NonFiniteError
+
 #: an update whose ``dt_s`` differs from ``step_s`` by more than this fraction is "off grid"
 OFF_GRID_TOLERANCE = 0.10
 
@@ -71,7 +73,7 @@ def _vector(x, channels: int, name: str) -> np.ndarray:
             raise ValueError(f"{name} must be a scalar or have shape ({channels},), got shape {a.shape}")
         a = np.full(channels, float(a))
     if not all(map(math.isfinite, a.tolist())):   # 5x faster than isfinite().all() for 3 channels
-        raise ValueError(f"{name} must be finite, got {a.tolist()}")
+        raise NonFiniteError(name, a.tolist())
     return a
 
 
@@ -185,7 +187,7 @@ class ControllerBase:
         terms, u = self._law(e, r, dt)
         if not all(map(math.isfinite, u.tolist())):
             self.reset()
-            raise ValueError(
+            raise NonFiniteError.overflow(
                 f"{type(self).__name__}: the output overflowed to {u.tolist()} for finite inputs "
                 f"(error {e.tolist()}, error_rate {r.tolist()}); the controller has been reset")
         self._pending = None
@@ -221,12 +223,12 @@ class ControllerBase:
         if not math.isfinite(e0 + e1 + e2 + r0 + r1 + r2):   # one test when all is well
             for name, vals in (("error", (e0, e1, e2)), ("error_rate", (r0, r1, r2))):
                 if not all(map(math.isfinite, vals)):
-                    raise ValueError(f"{name} must be finite, got {[float(v) for v in vals]}")
+                    raise NonFiniteError(name, [float(v) for v in vals])
         dt = self._count_step(dt_s)
         terms, u0, u1, u2 = self._law3(e0, e1, e2, r0, r1, r2, dt)
         if not math.isfinite(u0 + u1 + u2) and not all(map(math.isfinite, (u0, u1, u2))):
             self.reset()
-            raise ValueError(
+            raise NonFiniteError.overflow(
                 f"{type(self).__name__}: the output overflowed to {[u0, u1, u2]} for finite inputs "
                 f"(error {[e0, e1, e2]}, error_rate {[r0, r1, r2]}); the controller has been reset")
         self._pending = (terms, (u0, u1, u2))

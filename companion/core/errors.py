@@ -27,7 +27,12 @@ class ParameterError(ValueError):
 class NonFiniteError(ValueError):
     """A run-time input that is NaN or infinite: ``what`` names it, ``got`` is what came."""
 
-    def __init__(self, what: str, got: Any):
+    def __init__(self, what: str, got: Any, message: str | None = None):
         self.what = what
         self.got = got
-        super().__init__(f"{what} must be finite, got {got!r}")
+        super().__init__(message if message is not None else f"{what} must be finite, got {got!r}")
+
+    @classmethod
+    def overflow(cls, message: str) -> "NonFiniteError":
+        """A result that overflowed to a non-finite value for finite inputs (``message`` says which)."""
+        return cls("output", None, message)

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.core import quaternion as quat
+from companion.core.errors import NonFiniteError
 
 _EPS = 1e-9
 
@@ -139,7 +140,7 @@ def _vec3(name: str, x) -> np.ndarray:
             raise ValueError(f"{name} must have shape (3,), got {a.shape}")
     c0, c1, c2 = a.tolist()
     if not (math.isfinite(c0) and math.isfinite(c1) and math.isfinite(c2)):
-        raise ValueError(f"{name} must be finite, got {[c0, c1, c2]}")
+        raise NonFiniteError(name, [c0, c1, c2])
     return a
 
 
@@ -150,7 +151,7 @@ def _floats3(name: str, x) -> tuple[float, float, float]:
     except (TypeError, ValueError):
         raise ValueError(f"{name} must have 3 components, got {x!r}") from None
     if not (math.isfinite(c0) and math.isfinite(c1) and math.isfinite(c2)):
-        raise ValueError(f"{name} must be finite, got {[c0, c1, c2]}")
+        raise NonFiniteError(name, [c0, c1, c2])
     return c0, c1, c2
 
 
@@ -161,7 +162,7 @@ def _floats4(name: str, x) -> tuple[float, float, float, float]:
     except (TypeError, ValueError):
         raise ValueError(f"{name} must have 4 components, got {x!r}") from None
     if not (math.isfinite(c0) and math.isfinite(c1) and math.isfinite(c2) and math.isfinite(c3)):
-        raise ValueError(f"{name} must be finite, got {[c0, c1, c2, c3]}")
+        raise NonFiniteError(name, [c0, c1, c2, c3])
     return c0, c1, c2, c3
 
 
@@ -203,6 +204,16 @@ class PositionLoop:
     def hover_thrust_n(self) -> float:
         return self.mass_kg * self.g
 
+    def set_thrust_limits(self, thrust_min_n: float, thrust_max_n: float) -> None:
+        """A new clip of the collective thrust (N), ``0 <= thrust_min_n < thrust_max_n``, finite.
+
+        The flight service sets it each step from its normalised gate limits at the live
+        hover-thrust estimate, so that this clip and the gate's are the same thrust."""
+        lo, hi = float(thrust_min_n), float(thrust_max_n)
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi):
+            raise ValueError(f"need finite 0 <= thrust_min_n < thrust_max_n, got {thrust_min_n}, {thrust_max_n}")
+        self.thrust_min_n, self.thrust_max_n = lo, hi
+
     def reset(self) -> None:
         self.controller.reset()
 
@@ -217,7 +228,7 @@ class PositionLoop:
         px, py, pz = _floats3("p", p)
         wx, wy, wz = _floats3("v", v)
         if not math.isfinite(yaw_ref):
-            raise ValueError(f"yaw_ref must be finite, got {yaw_ref!r}")
+            raise NonFiniteError("yaw_ref", yaw_ref)
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"dt_s must be positive and finite, got {dt_s!r}")
 
@@ -270,7 +281,7 @@ class PositionLoop:
         """Thrust and attitude for a wanted acceleration (steps 3-7 alone; no controller update)."""
         a = _vec3("accel", accel)
         if not math.isfinite(yaw_ref):
-            raise ValueError(f"yaw_ref must be finite, got {yaw_ref!r}")
+            raise NonFiniteError("yaw_ref", yaw_ref)
         ax, ay, az = a.tolist()
         return self._command(ax, ay, az, float(yaw_ref), a.copy(), False, {})
 
