@@ -21,7 +21,6 @@ import contextlib
 import dataclasses
 import json
 import math
-import os
 import signal
 import sys
 import time
@@ -31,6 +30,7 @@ import numpy as np
 
 from companion import config
 from companion.config import ConfigError
+from companion.service.marker import ATTEMPT_MARKER_NAME, attempt_marker_path
 
 EXIT_CONFIG = 2
 
@@ -77,21 +77,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--clear-attempt", action="store_true",
                    help="remove the flight-attempt marker (after checking the vehicle) and exit")
     return p
-
-
-ATTEMPT_MARKER_NAME = "flight-attempt"
-DEFAULT_STATE_DIR = "/var/lib/companion"
-
-
-def attempt_marker_path(args, for_clearing: bool = False) -> str | None:
-    """--attempt-marker, else $STATE_DIRECTORY/flight-attempt (systemd's StateDirectory=), else
-    none for a flight (a desk flight keeps no marker) and /var/lib/companion's for clearing."""
-    if getattr(args, "attempt_marker", None):
-        return args.attempt_marker
-    state = os.environ.get("STATE_DIRECTORY", "").split(":")[0]
-    if state:
-        return str(Path(state) / ATTEMPT_MARKER_NAME)
-    return str(Path(DEFAULT_STATE_DIR) / ATTEMPT_MARKER_NAME) if for_clearing else None
 
 
 def clear_attempt(args) -> int:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.core import quaternion as quat
+from companion.core.errors import NonFiniteError
 
 TYPE_MASK_ATTITUDE = 1 | 2 | 4
 TYPE_MASK_RATES = 128
@@ -28,6 +29,14 @@ TYPE_MASK_RATES = 128
 
 class UnsafeSetpoint(ValueError):
     """A setpoint that must not be sent (non-finite or not a rotation)."""
+
+
+class NonFiniteSetpoint(UnsafeSetpoint, NonFiniteError):
+    """A setpoint, or the telemetry it is made from, holding NaN or inf (the service's NON_FINITE
+    failsafe picks it by this type)."""
+
+    def __init__(self, message: str):
+        NonFiniteError.__init__(self, "setpoint", None, message)
 
 
 @dataclass(frozen=True)
@@ -114,7 +123,7 @@ def gate_attitude(q_d, limits: Limits) -> tuple[np.ndarray, bool]:
     limit (:func:`limit_tilt`); also what the rate form (``--inner-loop companion``) steers to.
     Returns ``(q, tilt_limited)``; raises UnsafeSetpoint for a non-finite or zero quaternion."""
     if not _all_finite(q_d):
-        raise UnsafeSetpoint(f"non-finite attitude: q={q_d}")
+        raise NonFiniteSetpoint(f"non-finite attitude: q={q_d}")
     try:
         q = quat.qcanonical(quat.qnormalize(q_d))
     except ValueError as exc:
@@ -125,7 +134,7 @@ def gate_attitude(q_d, limits: Limits) -> tuple[np.ndarray, bool]:
 def make_attitude_setpoint(q_d, thrust_norm: float, limits: Limits) -> Setpoint:
     """Checked attitude + thrust setpoint; raises UnsafeSetpoint for non-finite input."""
     if not _all_finite(q_d, thrust_norm):
-        raise UnsafeSetpoint(f"non-finite setpoint: q={q_d}, thrust={thrust_norm}")
+        raise NonFiniteSetpoint(f"non-finite setpoint: q={q_d}, thrust={thrust_norm}")
     q, tilted = gate_attitude(q_d, limits)
     thr = float(thrust_norm)
     clipped = min(max(thr, limits.thrust_min_norm), limits.thrust_max_norm)
@@ -137,7 +146,7 @@ def make_rate_setpoint(rates, thrust_norm: float, limits: Limits, tilt_limited: 
     """Checked body-rate + thrust setpoint (``--inner-loop companion``). The rates must steer to
     an attitude that went through :func:`gate_attitude` (``tilt_limited``: it was tilted back)."""
     if not _all_finite(rates, thrust_norm):
-        raise UnsafeSetpoint(f"non-finite setpoint: rates={rates}, thrust={thrust_norm}")
+        raise NonFiniteSetpoint(f"non-finite setpoint: rates={rates}, thrust={thrust_norm}")
     r = np.clip(np.asarray(rates, dtype=float), -limits.rate_max_rad_s, limits.rate_max_rad_s)
     thr = float(thrust_norm)
     clipped = min(max(thr, limits.thrust_min_norm), limits.thrust_max_norm)
@@ -177,6 +186,6 @@ class PositionTarget:
 
 def make_position_target(p, v, a, yaw: float) -> PositionTarget:
     if not _all_finite(p, v, a, yaw):
-        raise UnsafeSetpoint(f"non-finite position target: p={p}, v={v}, a={a}, yaw={yaw}")
+        raise NonFiniteSetpoint(f"non-finite position target: p={p}, v={v}, a={a}, yaw={yaw}")
     return PositionTarget(np.asarray(p, float).copy(), np.asarray(v, float).copy(),
                           np.asarray(a, float).copy(), float(yaw))

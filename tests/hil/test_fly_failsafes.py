@@ -129,6 +129,9 @@ class _Corrupting:
     def reset(self):
         self.inner.reset()
 
+    def set_thrust_limits(self, thrust_min_n, thrust_max_n):
+        self.inner.set_thrust_limits(thrust_min_n, thrust_max_n)
+
     def update(self, *a, **kw):
         self.n += 1
         cmd = self.inner.update(*a, **kw)

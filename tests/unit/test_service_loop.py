@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from companion.core import controllers
+from companion.core.errors import NonFiniteError
 from companion.core import quaternion as quat
 from companion.core.position_loop import PositionLoop
 from companion.service import setpoint as sp
@@ -24,6 +25,8 @@ from companion.service.link import LinkError
 from companion.service.modes import PX4_MAIN_AUTO
 from companion.service.service import (EXIT_FAILSAFE, EXIT_LINK_LOST, EXIT_OK, EXIT_PILOT,
                                        EXIT_REFUSED, FlightService, Phase, ServiceSettings)
+from companion.service.step import ControlStep, Reference
+from companion.service.telemetry import Snapshot
 
 OFFBOARD = 0x60000
 POSCTL = 0x30000
@@ -192,11 +195,12 @@ def settings(**over):
 class RecordingController:
     """A PID that records every dt_s it was given (the grid check)."""
 
-    def __init__(self, step_s, fail_at=None):
+    def __init__(self, step_s, fail_at=None, error=None):
         self.inner = controllers.build({"type": "pid", "kp": 1.0, "ki": 0.1, "kd": 1.5}, step_s, 3)
         self.step_s = step_s
         self.dts = []
         self.fail_at = fail_at
+        self.error = error if error is not None else RuntimeError("a bug in the controller")
         self.output_limits = self.inner.output_limits
 
     def reset(self):
@@ -205,7 +209,7 @@ class RecordingController:
     def update(self, e, e_rate, dt_s):
         self.dts.append(dt_s)
         if self.fail_at is not None and len(self.dts) >= self.fail_at:
-            raise RuntimeError("a bug in the controller")
+            raise self.error
         return self.inner.update(e, e_rate, dt_s)
 
     @property
@@ -889,15 +893,15 @@ def test_neither_setpoint_form_steers_past_the_hard_tilt_limit(inner_loop):
                                          cfg.step_s, 3),
                        (0.015, 0.015, 0.03), np.full(3, cfg.limits.rate_max_rad_s))
     loop = PositionLoop(RecordingController(cfg.step_s), 1.4, 9.81, math.radians(80), 1.0, 30.0)
-    svc = FlightService(cfg, FakeLink(), LineTrajectory(), loop, 1.4, 9.81, attitude_loop=att)
+    step = ControlStep(loop, 1.4, 9.81, cfg.limits, inner_loop=inner_loop, attitude_loop=att)
     tilt = cfg.limits.tilt_max_rad
-    svc.snap.p, svc.snap.v = np.array([0.0, 0.0, -2.5]), np.zeros(3)
-    svc.snap.q, svc.snap.omega = quat.from_euler(0.0, -tilt, 0.0), np.zeros(3)
-    svc.phase, svc._hold_p, svc._hold_yaw = Phase.END_HOLD, np.array([50.0, 0.0, -2.5]), 0.0
-    # WHEN one control step runs
-    setp, info = svc._control_step(0.0)
+    snap = Snapshot(p=np.array([0.0, 0.0, -2.5]), v=np.zeros(3), q=quat.from_euler(0.0, -tilt, 0.0),
+                    omega=np.zeros(3))
+    hold = Reference(np.array([50.0, 0.0, -2.5]), np.zeros(3), np.zeros(3), 0.0, math.nan)
+    # WHEN one control step runs (the service's, holding that point, at the starting hover guess)
+    setp, info = step.compute(snap, hold, 0.5, cfg.step_s)
     # THEN the loop wanted more tilt than the hard limit, and the setpoint says it was limited
-    z = quat.to_rotation_matrix(info["q_d"])[:, 2]
+    z = quat.to_rotation_matrix(info.q_d)[:, 2]
     assert math.degrees(math.acos(z[2])) > 50.0
     assert setp.tilt_limited
     if inner_loop == "autopilot":
@@ -908,3 +912,27 @@ def test_neither_setpoint_form_steers_past_the_hard_tilt_limit(inner_loop):
         # the body rates hold the vehicle where it is (at the limit) instead of tilting it on
         # towards 80 deg at the rate limit
         assert np.all(np.abs(setp.body_rates) < 1e-6), setp.body_rates
+    # and the attitude the log records as q_d is the one the setpoint steers to: at the limit
+    # (with body rates too, not their placeholder identity)
+    zt = quat.to_rotation_matrix(np.asarray(info.q_target))[:, 2]
+    assert math.acos(zt[2]) == pytest.approx(tilt, abs=1e-6)
+
+
+@pytest.mark.parametrize("error,kind,code", [
+    (NonFiniteError("error", [math.nan, 0.0, 0.0]), "non_finite", EXIT_FAILSAFE),
+    (ValueError("a finite-looking message from a bug"), "loop_exception", 1)])
+@on_virtual_time
+async def test_the_failsafe_kind_comes_from_the_exception_type_never_from_its_words(error, kind, code):
+    # GIVEN a controller that raises mid-flight: a NonFiniteError, or a plain ValueError whose
+    # message happens to say "finite"
+    link = FakeLink()
+    cfg = settings()
+    ctl = RecordingController(cfg.step_s, fail_at=150, error=error)
+    loop = PositionLoop(ctl, 1.4, 9.81, math.radians(35), 1.0, 30.0)
+    svc = FlightService(cfg, link, LineTrajectory(3.0), loop, 1.4, 9.81)
+    # WHEN the service flies
+    res = await fly(svc, link)
+    # THEN the type alone names the failsafe, and HOLD was asked for with nothing bad sent
+    assert [f["failsafe"] for f in res.failsafes][:1] == [kind]
+    assert res.exit_code == code
+    assert (4, 3) in link.modes_asked() and all(all_finite(f) for _, f in link.sent)

@@ -331,3 +331,93 @@ def test_the_log_writer_thread_fsyncs_the_csv_and_the_events_about_once_a_second
         assert {csv_fd, ev_fd} <= set(synced)
     finally:
         log.close()
+
+
+# ------------------------------------------------------------------ the control step and the log's columns
+def _step_and_snapshot(setpoints="attitude", inner_loop="autopilot"):
+    from companion.core import controllers
+    from companion.core.attitude_loop import AttitudeLoop
+    from companion.core.position_loop import PositionLoop
+    from companion.service.step import ControlStep
+    from companion.service.telemetry import Snapshot
+    pid = controllers.build({"type": "pid", "kp": 1.0, "ki": 0.1, "kd": 1.5}, 0.01, 3)
+    att = AttitudeLoop(controllers.build({"type": "pid", "kp": 40.0, "ki": 0.0, "kd": 12.0}, 0.01, 3),
+                       (0.015, 0.015, 0.03), np.full(3, LIMITS.rate_max_rad_s))
+    loop = PositionLoop(pid, 1.4, 9.81, math.radians(35), 1.0, 30.0)
+    step = ControlStep(loop, 1.4, 9.81, LIMITS, setpoints=setpoints, inner_loop=inner_loop,
+                       attitude_loop=att)
+    snap = Snapshot(p=np.array([0.0, 0.0, -2.0]), v=np.zeros(3), q=quat.from_euler(0.05, 0.0, 0.3),
+                    omega=np.zeros(3), position_rx_s=9.99, attitude_rx_s=9.98)
+    return step, snap
+
+
+@pytest.mark.parametrize("setpoints,inner_loop,level", [("attitude", "autopilot", False),
+                                                        ("attitude", "companion", False),
+                                                        ("position", "autopilot", False),
+                                                        ("attitude", "autopilot", True)])
+def test_every_row_has_one_value_per_column_whatever_the_step_made(setpoints, inner_loop, level):
+    from companion.service import recorder as rec
+    from companion.service.step import Reference
+    # GIVEN the columns of a controller with three terms and one step's setpoint and values
+    step, snap = _step_and_snapshot(setpoints, inner_loop)
+    ref = Reference(np.array([1.0, 0.0, -2.5]), np.array([0.5, 0.0, 0.0]), np.zeros(3), 0.3, 1.25)
+    setp, info = step.level(0.3, 0.45) if level else step.compute(snap, ref, 0.45, 0.01)
+    cols = rec.columns(("p", "i", "d"))
+    # WHEN the row is made
+    row = rec.row_values(cols, rec.Row(1.5, 4, True, snap, setp, info, hover_norm=0.45, now_s=10.0,
+                                           late_s=2e-4, compute_s=0.001, latency_s=1e-4))
+    # THEN it has exactly the header's length, and its values are where the header says
+    head = rec.header(cols)
+    assert len(row) == len(head) and len(set(head)) == len(head)
+    got = dict(zip(head, row))
+    assert got["t_loop_s"] == 1.5 and got["phase"] == 4 and got["compute_s"] == 0.001
+    assert got["position_age_s"] == pytest.approx(0.01) and got["hover_thrust_norm"] == 0.45
+    q_d = [got[f"q_d_{c}"] for c in "wxyz"]
+    if level:
+        assert math.isnan(got["t_s"]) and math.isnan(got["p_ref_x_m"])
+        np.testing.assert_allclose(q_d, setp.q)
+    else:
+        assert got["t_s"] == 1.25 and got["p_ref_x_m"] == 1.0 and got["e_z_m"] == pytest.approx(-0.5)
+    if setpoints == "position":
+        assert all(math.isnan(x) for x in q_d) and math.isnan(got["thrust_n"])
+    elif inner_loop == "companion":
+        # the rates' wanted attitude (tilt-gated), not the rate setpoint's placeholder identity
+        assert not np.allclose(q_d, quat.IDENTITY)
+        np.testing.assert_allclose(q_d, info.q_target)
+        np.testing.assert_allclose(q_d, sp.gate_attitude(info.q_d, LIMITS)[0])
+        assert got["rate_cmd_x_rad_s"] == setp.body_rates[0]
+    elif not level:
+        np.testing.assert_allclose(q_d, setp.q)
+        assert got["term_p_x_m_s2"] == pytest.approx(info.command.terms["p"][0])
+
+
+def test_a_column_that_gets_the_wrong_number_of_values_is_refused():
+    from companion.service import recorder as rec
+    bad = [rec.Column(("a_x", "a_y", "a_z"), lambda r: (1.0, 2.0))]
+    with pytest.raises(ValueError, match="a_x: 2 values for 3 names"):
+        rec.row_values(bad, None)
+
+
+def test_the_step_refuses_non_finite_telemetry_by_type_and_a_zero_attitude_is_no_non_finite():
+    from companion.core.errors import NonFiniteError
+    from companion.service.step import Reference
+    step, snap = _step_and_snapshot()
+    ref = Reference(np.zeros(3), np.zeros(3), np.zeros(3), 0.0, math.nan)
+    snap.v = np.array([0.0, math.inf, 0.0])
+    with pytest.raises(NonFiniteError, match="velocity"):
+        step.compute(snap, ref, 0.45, 0.01)
+    # a quaternion that is not a rotation is unsafe, but not a non-finite value
+    with pytest.raises(sp.UnsafeSetpoint) as err:
+        sp.gate_attitude([0.0, 0.0, 0.0, 0.0], LIMITS)
+    assert not isinstance(err.value, NonFiniteError)
+
+
+def test_the_position_loop_takes_new_thrust_limits_only_through_its_checked_setter():
+    step, _ = _step_and_snapshot()
+    loop = step.position_loop
+    loop.set_thrust_limits(2.0, 25.0)
+    assert (loop.thrust_min_n, loop.thrust_max_n) == (2.0, 25.0)
+    for lo, hi in ((5.0, 5.0), (-1.0, 10.0), (1.0, math.nan)):
+        with pytest.raises(ValueError):
+            loop.set_thrust_limits(lo, hi)
+    assert (loop.thrust_min_n, loop.thrust_max_n) == (2.0, 25.0)

@@ -19,3 +19,8 @@ def test_only_the_clock_module_reads_the_time():
                 offenders.append(f"{path.name}:{n}: {line.strip()}")
     assert offenders == []
 
+
+
+def test_no_service_module_is_over_500_lines():
+    long = {p.name: n for p in SERVICE.glob("*.py") if (n := len(p.read_text().splitlines())) > 500}
+    assert long == {}

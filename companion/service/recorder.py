@@ -1,0 +1,165 @@
+"""The flight's records: the CSV columns, each defined once with how its value is got, and the
+writers that a full disk turns off instead of stopping the flight (no equation of the paper).
+
+:func:`columns` is the one list of the flight log's columns: each :class:`Column` has its names
+and the function that gets its values from one step's :class:`Row`, so the header and the row
+cannot drift apart. :class:`Recorder` writes events and rows; the first failure of either (ENOSPC,
+any error) turns that one off with a warning, and the flight goes on.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from companion.service.step import StepInfo
+
+AX = ("x", "y", "z")
+QX = ("w", "x", "y", "z")
+NAN3 = (math.nan,) * 3
+
+
+@dataclass
+class Row:
+    """Everything one row of flight.csv is made of."""
+
+    grid_t_s: float          # control-grid time since the loop started
+    phase: int               # companion.service.machine.Phase
+    tracking: bool
+    snap: Any                # companion.service.telemetry.Snapshot
+    setp: Any                # the setpoint sent (Setpoint or PositionTarget)
+    info: StepInfo
+    hover_norm: float
+    now_s: float
+    late_s: float
+    compute_s: float
+    latency_s: float
+
+
+@dataclass(frozen=True)
+class Column:
+    names: tuple[str, ...]
+    get: Callable[[Row], Any]            # -> len(names) values
+
+
+def _per_axis(fmt: str, get) -> Column:
+    return Column(tuple(fmt.format(a) for a in AX), get)
+
+
+def _age(now_s: float, rx_s: float | None) -> float:
+    return now_s - rx_s if rx_s is not None else math.nan
+
+
+def _ref(name: str):
+    def get(r: Row):
+        ref = r.info.reference
+        return getattr(ref, name) if ref is not None else NAN3
+    return get
+
+
+def _cmd(r: Row, name: str, default):
+    cmd = r.info.command
+    return getattr(cmd, name) if cmd is not None else default
+
+
+def _error(r: Row):
+    ref = r.info.reference
+    if ref is None:
+        return NAN3
+    p, s = ref.p, r.snap.p
+    return (p[0] - s[0], p[1] - s[1], p[2] - s[2])
+
+
+def _term(name: str):
+    def get(r: Row):
+        cmd = r.info.command
+        val = cmd.terms.get(name) if cmd is not None else None
+        return [float(x) for x in val] if val is not None else NAN3
+    return get
+
+
+def columns(term_names: tuple[str, ...]) -> list[Column]:
+    """The flight log's columns. ``t_s``: trajectory time while tracking (nan otherwise, so that
+    ``companion report`` and the metrics see the tracking part only); ``t_phase_s``: time in the
+    phase's own reference (negative during the transition); ``t_loop_s``: control-grid time since
+    the loop started; ``q_d_*``: the attitude the setpoint steers to after the tilt gate."""
+    cols = [
+        Column(("t_s",), lambda r: (r.info.t if r.tracking else math.nan,)),
+        Column(("t_phase_s",), lambda r: (r.info.t,)),
+        Column(("t_loop_s",), lambda r: (r.grid_t_s,)),
+        Column(("phase",), lambda r: (r.phase,)),
+        _per_axis("p_ref_{}_m", _ref("p")),
+        _per_axis("v_ref_{}_m_s", _ref("v")),
+        _per_axis("a_ref_{}_m_s2", _ref("a")),
+        Column(("yaw_ref_rad",), lambda r: (r.info.reference.yaw if r.info.reference else math.nan,)),
+        _per_axis("p_{}_m", lambda r: r.snap.p),
+        _per_axis("v_{}_m_s", lambda r: r.snap.v),
+        Column(tuple(f"q_{c}" for c in QX), lambda r: r.snap.q),
+        _per_axis("omega_{}_rad_s", lambda r: r.snap.omega),
+        Column(tuple(f"q_d_{c}" for c in QX), lambda r: r.info.q_target),
+        Column(("thrust_norm",), lambda r: (r.setp.thrust_norm,)),
+        Column(("thrust_n",), lambda r: (_cmd(r, "thrust_n", math.nan),)),
+        _per_axis("rate_cmd_{}_rad_s", lambda r: r.setp.body_rates if r.setp.body_rates is not None else NAN3),
+        _per_axis("e_{}_m", _error),
+        _per_axis("accel_cmd_{}_m_s2", lambda r: _cmd(r, "accel", NAN3)),
+    ]
+    cols += [_per_axis(f"term_{n}_{{}}_m_s2", _term(n)) for n in term_names]
+    cols += [
+        Column(("hover_thrust_norm",), lambda r: (r.hover_norm,)),
+        Column(("acc_up_m_s2",), lambda r: (r.snap.acc_up,)),
+        Column(("position_age_s",), lambda r: (_age(r.now_s, r.snap.position_rx_s),)),
+        Column(("attitude_age_s",), lambda r: (_age(r.now_s, r.snap.attitude_rx_s),)),
+        Column(("late_s",), lambda r: (r.late_s,)),
+        Column(("compute_s",), lambda r: (r.compute_s,)),
+        Column(("send_latency_s",), lambda r: (r.latency_s,)),
+        Column(("tilt_limited",), lambda r: (int(r.setp.tilt_limited),)),
+        Column(("thrust_limited",), lambda r: (int(r.setp.thrust_limited),)),
+        Column(("saturated",), lambda r: (int(bool(_cmd(r, "saturated", False))),)),
+    ]
+    return cols
+
+
+def header(cols: list[Column]) -> list[str]:
+    return [n for c in cols for n in c.names]
+
+
+def row_values(cols: list[Column], r: Row) -> list:
+    out: list = []
+    for c in cols:
+        vals = c.get(r)
+        if len(vals) != len(c.names):
+            raise ValueError(f"column {c.names[0]}: {len(vals)} values for {len(c.names)} names")
+        out.extend(vals)
+    return out
+
+
+class Recorder:
+    """Events and rows of one flight into a :class:`companion.service.flightlog.FlightLog`-shaped
+    log (``None``: nothing is written). A writer that fails once is turned off, never raised."""
+
+    def __init__(self, log, term_names: tuple[str, ...], say: Callable[[str], None]):
+        self.log = log
+        self.say = say
+        self.columns = columns(term_names)
+        self.events_on = log is not None
+        self.rows_on = log is not None
+
+    def event(self, kind: str, **fields) -> None:
+        if not self.events_on:
+            return
+        try:
+            self.log.events.write(kind, **fields)
+        except Exception as exc:
+            self.events_on = False
+            self.say(f"warning: the event log failed ({exc!r}); events are no longer written, "
+                     "the flight goes on")
+
+    def row(self, r: Row) -> None:
+        if not self.rows_on:
+            return
+        try:
+            self.log.csv.write_row(row_values(self.columns, r))
+        except Exception as exc:          # e.g. ENOSPC: logging never stops the loop
+            self.rows_on = False
+            self.event("warning", what="flight.csv failed; no more rows are written", error=repr(exc))
+            self.say(f"warning: flight.csv failed ({exc!r}); no more rows, the flight goes on")

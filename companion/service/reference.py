@@ -1,0 +1,82 @@
+"""What each flight state flies to, on the control grid (no equation of the paper).
+
+- PRESTREAM / OFFBOARD_*, END_HOLD: a point at rest (where the vehicle was when the stream
+  started, the trajectory's end, or where a failsafe or a signal found it);
+- TRANSITION: the quintic from where the vehicle was to the trajectory's ``sample(0)``
+  (:mod:`companion.service.transition`), timed from the grid step the phase began;
+- TRACKING: the trajectory at grid time since tracking began, shifted to the take-off point
+  (``origin: home``).
+
+Time is the grid's: step ``k`` is ``k * step_s``; :meth:`FlightReference.due` says which event
+(the end of the transition, the end of the trajectory) grid step ``k`` makes due.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from companion.service.machine import Event, State
+from companion.service.step import Reference
+from companion.service.transition import QuinticTransition
+
+_ZERO = np.zeros(3)
+
+
+class FlightReference:
+    def __init__(self, trajectory, step_s: float, duration_s: float | None, origin: str):
+        self.trajectory = trajectory
+        self.step_s = step_s
+        self.duration_s = trajectory.duration_s if duration_s is None else min(
+            duration_s, trajectory.duration_s)
+        self.origin = origin
+        self.home = np.zeros(3)
+        self.hold_p = np.zeros(3)
+        self.hold_yaw = 0.0
+        self.transition: QuinticTransition | None = None
+        self.phase_start_k = 0             # grid step the present phase began at
+        self.track_start_k: int | None = None
+
+    def sample(self, t_s: float):
+        """The trajectory at ``t_s``: (p, v, a, yaw) NED, shifted to the take-off point."""
+        pt = self.trajectory.sample(t_s)
+        p = np.asarray(pt.p, dtype=float)
+        if self.origin == "home":
+            p = p + self.home
+        return p, np.asarray(pt.v, dtype=float), np.asarray(pt.a, dtype=float), float(pt.yaw)
+
+    def hold(self, p, yaw: float) -> None:
+        self.hold_p = np.array(p, dtype=float)
+        self.hold_yaw = float(yaw)
+
+    def hold_end(self) -> None:
+        """Hold the trajectory's end point."""
+        self.hold_p, _, _, self.hold_yaw = self.sample(self.duration_s)
+
+    def traj_time(self, k: int) -> float:
+        """Trajectory time of grid step ``k`` (nan before tracking starts)."""
+        if self.track_start_k is None:
+            return math.nan
+        return (k - self.track_start_k) * self.step_s
+
+    def due(self, state: State, k: int) -> Event | None:
+        """The event that grid step ``k`` makes due in ``state``, if any."""
+        if state is State.TRANSITION and (k - self.phase_start_k) * self.step_s >= self.transition.duration_s:
+            return Event.REACHED_START
+        if state is State.TRACKING and self.traj_time(k) >= self.duration_s:
+            return Event.TRAJECTORY_DONE
+        return None
+
+    def at(self, state: State, k: int) -> Reference:
+        """The reference of ``state`` at grid step ``k`` (after :meth:`due`'s event was fired)."""
+        if state is State.TRANSITION:
+            t = (k - self.phase_start_k) * self.step_s
+            pt = self.transition.sample(t)
+            return Reference(pt.p, pt.v, pt.a, pt.yaw, t - self.transition.duration_s)
+        if state is State.TRACKING:
+            t = self.traj_time(k)
+            p, v, a, yaw = self.sample(t)
+            return Reference(p, v, a, yaw, t)
+        if state is State.END_HOLD:
+            return Reference(self.hold_p, _ZERO, _ZERO, self.hold_yaw, self.traj_time(k))
+        return Reference(self.hold_p, _ZERO, _ZERO, self.hold_yaw, math.nan)

@@ -1,0 +1,324 @@
+"""The flight service's sequencer: the slow part of a flight, with awaitable commands.
+
+No equation of the paper. Connect, wait for a position estimate, read the hover thrust (and on
+ArduPilot check GUID_OPTIONS / GUID_TIMEOUT), write the flight-attempt marker, arm, take off,
+stream hold setpoints for ``prestream_s``, ask for OFFBOARD, fly the transition and the trajectory
+(the control loop does that: this task only fires the machine's events and waits), then HOLD,
+LAND and disarm. Every command goes through the ownership guard (:mod:`.ownership`) first.
+
+A mixin of :class:`companion.service.service.FlightService` (it shares the service's state).
+"""
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from typing import Callable
+
+import numpy as np
+
+from companion.service.hover_thrust import HoverThrustEstimator
+from companion.service.link import CommandDenied, LinkError
+from companion.service.machine import IN_OFFBOARD, Event
+from companion.service.model import (EXIT_ERROR, EXIT_OK, MAV_LANDED_STATE_ON_GROUND,
+                                     MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED, RefusedArmed)
+from companion.service.modes import MAV_CMD_DO_SET_MODE, set_mode_params
+from companion.service.ownership import NotOurs
+from companion.service.transition import QuinticTransition
+
+
+class _Aborted(Exception):
+    """The sequence stops because a failsafe was raised (or the pilot has the vehicle)."""
+
+
+class Sequence:
+    # ------------------------------------------------------------------ commands, guarded
+    def _guard(self, what: str) -> None:
+        try:
+            self.owner.check(what, self.snap.mode)
+        except NotOurs as exc:
+            self.event("command_withheld", command=what, why=exc.why)
+            raise
+
+    async def _cmd_hold(self) -> None:
+        self._guard("HOLD")
+        self.owner.asked("HOLD")
+        await self.link.hold()
+        self.event("command", command="HOLD")
+
+    async def _cmd_land(self) -> None:
+        self._guard("LAND")
+        self.owner.asked("LAND")
+        self.owner.expect_disarm()
+        await self.link.land()
+        self.event("command", command="LAND")
+
+    async def _cmd_disarm(self) -> None:
+        self._guard("disarm")
+        self.owner.expect_disarm()
+        await self.link.disarm()
+        self.event("command", command="disarm")
+
+    async def _set_mode(self, mode: str) -> int:
+        """DO_SET_MODE, only while the vehicle is the service's (else NotOurs, nothing sent)."""
+        self._guard(f"DO_SET_MODE {mode}")
+        p1, p2, p3 = set_mode_params(self.link.autopilot, mode, self.snap.armed())
+        self.owner.asked(mode)
+        result = await self.link.command_long(MAV_CMD_DO_SET_MODE, (p1, p2, p3), timeout_s=3.0)
+        self.event("command", command="DO_SET_MODE", mode=mode, result=result)
+        if result != 0:
+            self.owner.refused()
+        return result
+
+    async def _command_or_warn(self, what: str, command) -> None:
+        """Send one end-of-flight command: a vehicle the pilot has taken aborts the finish; a link
+        error is logged as a warning and the finish goes on (it then waits for the result)."""
+        try:
+            await command()
+        except NotOurs:
+            raise _Aborted() from None
+        except LinkError as exc:
+            self.event("warning", what=what, error=str(exc))
+
+    # ------------------------------------------------------------------ waiting
+    async def _wait_for(self, what: str, cond: Callable[[], bool], timeout_s: float,
+                        poll_s: float = 0.05) -> None:
+        end = self.clock.now() + timeout_s
+        while not cond():
+            if self.clock.now() > end:
+                raise LinkError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+            await self.clock.sleep(poll_s)
+
+    def _check_abort(self) -> None:
+        if self.verdict is not None:
+            raise _Aborted()
+
+    def _check_taken(self) -> None:
+        if self.owner.taken:
+            raise _Aborted()
+
+    def _not_in(self, modes, when: str) -> bool:
+        """Unless the heartbeat shows one of ``modes``, the pilot has the vehicle: take it as a
+        takeover (True)."""
+        if self.snap.mode is not None and self.snap.mode.mode in modes:
+            return False
+        self._take_over(f"vehicle in {self.snap.mode_name()} {when}")
+        return True
+
+    # ------------------------------------------------------------------ parameters
+    async def _read_hover_thrust(self) -> float:
+        cfg = self.cfg
+        if cfg.hover_thrust_norm is not None:
+            return cfg.hover_thrust_norm
+        name = "MOT_THST_HOVER" if self.link.autopilot == "ardupilot" else "MPC_THR_HOVER"
+        try:
+            value = await self.link.get_param_float(name, timeout_s=5.0)
+        except LinkError as exc:
+            self.event("warning", what=f"cannot read {name}", error=str(exc))
+            self.say(f"warning: cannot read {name} ({exc}); starting from 0.5")
+            return 0.5
+        if not (math.isfinite(value) and 0.05 <= value <= 0.95):
+            self.event("warning", what=f"{name} = {value} out of range, using 0.5")
+            return 0.5
+        self.event("param", name=name, value=value)
+        return float(value)
+
+    async def _check_ardupilot(self) -> None:
+        """GUID_OPTIONS bit 3 makes ``thrust`` mean thrust; without it ArduCopter reads a climb rate."""
+        try:
+            opts = await self.link.get_param_int("GUID_OPTIONS", timeout_s=5.0)
+        except LinkError as exc:
+            raise LinkError(f"ArduPilot: cannot read GUID_OPTIONS ({exc})") from None
+        self.event("param", name="GUID_OPTIONS", value=opts)
+        if not opts & 8:
+            raise LinkError(f"ArduPilot: GUID_OPTIONS = {opts} reads SET_ATTITUDE_TARGET thrust as a "
+                            "climb rate; set bit 3 (GUID_OPTIONS |= 8) so that thrust means thrust")
+        # ArduCopter keeps flying the last SET_ATTITUDE_TARGET for GUID_TIMEOUT after setpoints
+        # stop (a stalled loop, a lost link): bound how long a stale setpoint can fly
+        limit = self.cfg.failsafe.ardupilot_guid_timeout_max_s
+        try:
+            timeout = await self.link.get_param_float("GUID_TIMEOUT", timeout_s=5.0)
+        except LinkError as exc:
+            raise LinkError(f"ArduPilot: cannot read GUID_TIMEOUT ({exc})") from None
+        self.event("param", name="GUID_TIMEOUT", value=timeout)
+        if not (math.isfinite(timeout) and timeout <= limit + 1e-6):
+            raise LinkError(f"ArduPilot: GUID_TIMEOUT = {timeout} s keeps flying a stale setpoint that "
+                            f"long after setpoints stop; set GUID_TIMEOUT to {limit:g} s or less "
+                            "(failsafe.ardupilot_guid_timeout_max_s)")
+
+    # ------------------------------------------------------------------ the flight-attempt marker
+    def _write_attempt_marker(self) -> None:
+        log_dir = str(self.log.dir) if self.log is not None and hasattr(self.log, "dir") else None
+        if self.marker.write(self.clock.wall(), log_dir):
+            self.event("attempt_marker", path=str(self.marker.path), written=True)
+
+    def _clear_attempt_marker(self) -> None:
+        if not self.marker.written:
+            return
+        error = self.marker.clear()
+        if error is None:
+            self.event("attempt_marker", path=str(self.marker.path), written=False)
+        else:
+            self.event("warning", what="cannot remove the flight-attempt marker", error=error)
+
+    # ------------------------------------------------------------------ the sequence
+    async def _connect(self) -> None:
+        cfg, link = self.cfg, self.link
+        self.say(f"connecting to {cfg.connect_url}")
+        await link.connect(cfg.connect_url, cfg.connect_timeout_s)
+        # a cancellation can be lost inside MAVSDK's connect: a stop asked for meanwhile (SIGTERM)
+        # must still stop the sequence before anything is armed
+        self._check_abort()
+        self.owner.autopilot = link.autopilot
+        self.event("connected", url=cfg.connect_url, autopilot=link.autopilot)
+        self.say(f"autopilot found ({link.autopilot})")
+        tm = self.telemetry
+        for name, handler in (("HEARTBEAT", self._on_heartbeat),
+                              ("LOCAL_POSITION_NED", tm.on_position),
+                              ("ATTITUDE_QUATERNION", tm.on_attitude),
+                              ("EXTENDED_SYS_STATE", tm.on_extended_state),
+                              ("STATUSTEXT", self._on_statustext)):
+            self._tasks.append(asyncio.create_task(self._pump(name, handler), name=f"stream-{name}"))
+        for msg_id, rate in ((MSG_LOCAL_POSITION_NED, cfg.position_rate_hz),
+                             (MSG_ATTITUDE_QUATERNION, cfg.attitude_rate_hz)):
+            try:
+                res = await link.set_message_rate(msg_id, rate)
+                self.event("command", command="SET_MESSAGE_INTERVAL", message_id=msg_id,
+                           rate_hz=rate, result=res)
+            except LinkError as exc:
+                self.event("warning", what="SET_MESSAGE_INTERVAL", message_id=msg_id, error=str(exc))
+        self.notifier.ready(f"connected to {link.autopilot}")
+
+    async def _take_off(self) -> None:
+        """Arm (the vehicle is the service's from the request on) and take off; settle."""
+        cfg, link = self.cfg, self.link
+        self._check_abort()             # last look before the vehicle is armed
+        self._write_attempt_marker()
+        self.owner.claim(self.snap.mode.mode if self.snap.mode is not None else None)
+        self.say("arming")
+        await link.arm()
+        self._check_abort()
+        self.say(f"taking off to {cfg.takeoff_altitude_m:.1f} m")
+        takeoff_modes = self.owner.takeoff_modes()
+        self.owner.expect(takeoff_modes)
+        await link.takeoff(cfg.takeoff_altitude_m)
+        self._check_abort()
+        target_z = self.refs.home[2] - cfg.takeoff_altitude_m
+        await self._wait_for("the take-off altitude",
+                             lambda: self.snap.p[2] < target_z + 0.3 and abs(self.snap.v[2]) < 0.3,
+                             cfg.takeoff_timeout_s)
+        # in the air: from now on only the take-off's modes are the service's (not the pre-arm
+        # one); the heartbeat (1 Hz on PX4) may still be on its way
+        with contextlib.suppress(LinkError):
+            await self._wait_for("the take-off's mode", lambda: self.owner.taken or (
+                self.snap.mode is not None and self.snap.mode.mode in takeoff_modes), 2.5)
+        self._check_taken()
+        self.owner.settle(takeoff_modes)
+        if self._not_in(takeoff_modes, "after the take-off, not in the mode the take-off leaves it in"):
+            raise _Aborted()
+        await self.clock.sleep(cfg.settle_s / 2)
+
+    async def _sequence(self) -> tuple[int, bool]:
+        """The whole flight; returns (exit code, landed and disarmed)."""
+        cfg = self.cfg
+        await self._connect()
+        self.say("waiting for a position estimate")
+        await self._wait_for("a position estimate", lambda: self.telemetry.estimate_ok(
+            self.clock.now(), cfg.failsafe.position_max_age_s), cfg.estimate_timeout_s)
+        if self.link.autopilot == "ardupilot":
+            await self._check_ardupilot()
+        hover0 = await self._read_hover_thrust()
+        self.hover = HoverThrustEstimator(min(max(hover0, 0.1), 0.9), g=self.g)
+        self.event("hover_thrust", initial=hover0, estimate=cfg.hover_estimate)
+        self.refs.home = self.snap.p.copy()
+        self.event("home", p=self.refs.home)
+        if self.snap.armed():
+            # e.g. this service was restarted by its watchdog mid-flight: the autopilot (its
+            # offboard-loss failsafe) or the pilot has the vehicle now, and keeps it
+            raise RefusedArmed(f"the vehicle is already armed ({self.snap.mode.mode}): not taking "
+                               "control of a vehicle this service did not arm")
+        await self._take_off()
+        # stream first, then ask for OFFBOARD
+        self.refs.hold(self.snap.p, self.snap.yaw())
+        self.control.reset()
+        self.machine.fire(Event.START_STREAM)
+        self.say(f"streaming setpoints for {cfg.prestream_s:.1f} s before OFFBOARD")
+        await self.clock.sleep(cfg.prestream_s)
+        self._check_abort()
+        # the vehicle must still be in the mode the take-off left it in (else the pilot has it)
+        if self._not_in(self.owner.our_modes, "before OFFBOARD, not in the mode the take-off left it in"):
+            raise _Aborted()
+        self.machine.fire(Event.ASK_OFFBOARD)
+        result = await self._set_mode("OFFBOARD")
+        if result != 0:
+            raise CommandDenied("OFFBOARD", f"MAV_RESULT {result}")
+        try:
+            await self._until(lambda: self.machine.state in IN_OFFBOARD, cfg.offboard_confirm_s)
+        except asyncio.TimeoutError:
+            raise LinkError(f"the heartbeat did not show OFFBOARD within {cfg.offboard_confirm_s} s") from None
+        self._check_abort()
+        self.say("OFFBOARD: flying to the trajectory's start")
+        p0, v0, a0, yaw0 = self.refs.sample(0.0)
+        s = self.snap
+        dur = QuinticTransition.duration_for(s.p, s.v, p0, v0, cfg.transition_speed_m_s,
+                                             cfg.transition_accel_m_s2, cfg.transition_min_s)
+        self.refs.transition = QuinticTransition(s.p, np.zeros(3), np.zeros(3), s.yaw(),
+                                                 p0, v0, a0, yaw0, dur)
+        self.event("transition", duration_s=dur, start=p0)
+        self.machine.fire(Event.BEGIN_TRANSITION)
+        await self._until(lambda: self.machine.happened(Event.TRAJECTORY_DONE))
+        self._check_abort()
+        self.say("trajectory done: hold")
+        return await self._finish()
+
+    async def _finish(self) -> tuple[int, bool]:
+        """End of a normal flight: HOLD; LAND only once the heartbeat shows that HOLD; disarm only
+        on the ground. Returns (exit code, landed and disarmed); never commands a vehicle the
+        pilot has taken."""
+        cfg = self.cfg
+        hold = self.owner.ap_mode("HOLD")
+        await self._command_or_warn("hold", self._cmd_hold)
+        try:
+            await self._wait_for(f"the heartbeat to show {hold}",
+                                 lambda: self.owner.taken or self._mode_is("HOLD"), 3.0)
+        except LinkError as exc:
+            self.machine.fire(Event.STOP)
+            m = self.snap.mode_name()
+            self.reason = f"trajectory flown; {hold} not confirmed ({exc}); vehicle in {m}, not landed"
+            self.event("warning", what="hold not confirmed", mode=m)
+            return EXIT_ERROR, False
+        self.machine.fire(Event.STOP)
+        self._check_taken()
+        self.event("hold")
+        if not cfg.land_at_end:
+            self.reason = "trajectory flown; vehicle left in HOLD"
+            return EXIT_OK, False
+        await self.clock.sleep(cfg.settle_s)
+        self._check_taken()
+        if not self._mode_is("HOLD"):
+            self._take_over(f"vehicle in {self.snap.mode_name()} instead of the {hold} the service asked for")
+            raise _Aborted()
+        self.say("landing")
+        try:
+            await self._cmd_land()
+        except NotOurs:
+            raise _Aborted() from None
+        try:
+            await self._wait_for("touchdown and disarm",
+                                 lambda: self.owner.taken or (self.snap.mode is not None
+                                                              and not self.snap.mode.armed),
+                                 cfg.land_timeout_s, poll_s=0.1)
+        except LinkError:
+            self._check_taken()
+            if self.snap.landed_state != MAV_LANDED_STATE_ON_GROUND:
+                self.reason = (f"trajectory flown; no touchdown within {cfg.land_timeout_s:.0f} s: "
+                               "vehicle left in LAND, not disarmed")
+                self.event("warning", what="no touchdown", landed_state=self.snap.landed_state)
+                return EXIT_ERROR, False
+            self.event("warning", what="on the ground but not disarmed; disarming")
+            await self._command_or_warn("disarm", self._cmd_disarm)
+        self._check_taken()
+        disarmed = bool(self.snap.mode and not self.snap.mode.armed)
+        self.reason = "trajectory flown, landed" + ("" if disarmed else " (disarm not confirmed)")
+        self.event("landed", disarmed=disarmed)
+        return (EXIT_OK if disarmed else EXIT_ERROR), disarmed

@@ -1,0 +1,119 @@
+"""The flight's control step: from the snapshot and the phase's reference to the setpoint to send.
+
+This is what ``companion fly`` computes each tick (the send left out), the one thing that the
+service, ``companion bench step`` and ``companion replay`` call. It runs, in order:
+
+1. the telemetry gate: a non-finite position, velocity, attitude or body rate is refused
+   (:class:`companion.service.setpoint.NonFiniteSetpoint`; the service then levels and holds);
+2. Fig. 2's outer loop (:mod:`companion.core.position_loop`: one controller per axis, eq. 18 by
+   default, any of eqs. 15-18), with its thrust clip in newtons set from the gate's normalised
+   limits at the live hover estimate (``thrust_{min,max}_norm * m g / hover``);
+3. the hover-thrust scaling ``thrust_norm = hover * T / (m g)`` (the mass cancels);
+4. with ``inner_loop="companion"``, the paper's quaternion-error attitude loop
+   (:mod:`companion.core.attitude_loop`) on the tilt-gated wanted attitude, giving body rates;
+5. the setpoint gates (:mod:`companion.service.setpoint`): finite, tilt and thrust (and rate)
+   limits, always on.
+
+``--setpoints position`` skips 2-5: the reference goes to the autopilot's own position loop.
+No asyncio and no clock: time comes in as ``dt_s``. Raises on what must not be sent.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.core import quaternion as quat
+from companion.service import setpoint as sp
+from companion.service.failsafe import check_finite
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The phase's reference: NED position, velocity, acceleration and yaw, and its time ``t``
+    (trajectory time while tracking, negative during the transition, nan while holding)."""
+
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    yaw: float
+    t: float
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    """What one step computed besides the setpoint (the flight log's values).
+
+    ``q_d``: the outer loop's wanted attitude before the hard tilt gate; ``q_target``: the
+    attitude the setpoint steers to after the gate (the attitude sent, or the one the body rates
+    steer to with ``--inner-loop companion``); ``command``: the position loop's output."""
+
+    reference: Reference | None = None
+    command: object | None = None            # companion.core.position_loop.PositionCommand
+    q_d: np.ndarray | None = None
+    q_target: tuple | np.ndarray = (math.nan,) * 4
+    thrust_norm_raw: float = math.nan
+
+    @property
+    def t(self) -> float:
+        return self.reference.t if self.reference is not None else math.nan
+
+
+class ControlStep:
+    """One control step (see the module's docstring); ``position_loop`` and ``attitude_loop`` are
+    the core's loops, stepped here and nowhere else during a flight."""
+
+    def __init__(self, position_loop, mass_kg: float, g: float, limits: sp.Limits, *,
+                 setpoints: str = "attitude", inner_loop: str = "autopilot", attitude_loop=None):
+        self.position_loop = position_loop
+        self.attitude_loop = attitude_loop
+        self.mass_kg = float(mass_kg)
+        self.g = float(g)
+        self.limits = limits
+        self.setpoints = setpoints
+        self.rates = inner_loop == "companion" and attitude_loop is not None
+
+    def reset(self) -> None:
+        """Fresh controller memories (the stream starts)."""
+        self.position_loop.reset()
+        if self.attitude_loop is not None:
+            self.attitude_loop.reset()
+
+    def level(self, yaw: float, hover_norm: float) -> tuple[sp.Setpoint, StepInfo]:
+        """Level attitude at ``yaw`` and the hover thrust: what goes out when the vehicle cannot be
+        steered (stale telemetry, a failed step)."""
+        setp = sp.make_attitude_setpoint(sp.level(yaw), hover_norm, self.limits)
+        return setp, StepInfo(q_target=setp.q)
+
+    def compute(self, snap, ref: Reference, hover_norm: float, dt_s: float):
+        """The setpoint for ``ref`` from the telemetry in ``snap`` (``p``, ``v``, ``q``, ``omega``),
+        and its :class:`StepInfo`. Raises :class:`~companion.service.setpoint.UnsafeSetpoint`
+        (a :class:`~companion.core.errors.NonFiniteError` for NaN/inf) for what must not be sent."""
+        bad = check_finite(position=snap.p, velocity=snap.v, attitude=snap.q, angular_velocity=snap.omega)
+        if bad is not None:
+            raise sp.NonFiniteSetpoint(bad.detail)
+        if self.setpoints == "position":
+            setp = sp.make_position_target(ref.p, ref.v, ref.a, ref.yaw)
+            return setp, StepInfo(reference=ref, q_target=setp.q)
+        lim = self.limits
+        weight = self.mass_kg * self.g
+        # the loop's thrust limits in newtons follow the live hover estimate, so that its clip (and
+        # its vertical priority at the top) is the same as the normalised gate's
+        scale_n = weight / hover_norm                      # newtons per unit of thrust_norm
+        self.position_loop.set_thrust_limits(lim.thrust_min_norm * scale_n, lim.thrust_max_norm * scale_n)
+        cmd = self.position_loop.update(ref.p, ref.v, ref.a, ref.yaw, snap.p, snap.v, dt_s)
+        # |f| = thrust / m: the mass cancels in the normalised thrust
+        thrust_norm = hover_norm * cmd.thrust_n / weight
+        if self.rates:
+            # the rates steer to the wanted attitude after the same hard tilt gate as the
+            # attitude form, so that this path cannot command past the limit either
+            q_gate, tilted = sp.gate_attitude(cmd.q_d, lim)
+            rates = self.attitude_loop.update_rates(q_gate, quat.qnormalize(snap.q), dt_s)
+            setp = sp.make_rate_setpoint(rates, thrust_norm, lim, tilt_limited=tilted)
+            q_target = q_gate
+        else:
+            setp = sp.make_attitude_setpoint(cmd.q_d, thrust_norm, lim)
+            q_target = setp.q
+        return setp, StepInfo(reference=ref, command=cmd, q_d=cmd.q_d, q_target=q_target,
+                              thrust_norm_raw=thrust_norm)
