@@ -31,7 +31,7 @@ class _Aborted(Exception):
     """The sequence stops because a failsafe was raised (or the pilot has the vehicle)."""
 
 
-class Sequence:
+class Sequencer:
     # ------------------------------------------------------------------ commands, guarded
     def _guard(self, what: str) -> None:
         try:

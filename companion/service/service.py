@@ -51,7 +51,7 @@ from companion.service.modes import decode_heartbeat
 from companion.service.ownership import NotOurs, Ownership  # noqa: F401  (re-exported)
 from companion.service.reference import FlightReference
 from companion.service.sdnotify import SdNotifier
-from companion.service.sequence import Sequence
+from companion.service.sequence import Sequencer
 from companion.service import setpoint as sp
 from companion.service.step import ControlStep
 from companion.service.telemetry import Snapshot, Telemetry  # noqa: F401  (re-exported)
@@ -61,7 +61,7 @@ __all__ = ["FlightService", "Phase", "ServiceSettings", "FlightResult", "NotOurs
            "EXIT_LINK_LOST", "EXIT_REFUSED"]
 
 
-class FlightService(Sequence, FailsafeActions):
+class FlightService(Sequencer, FailsafeActions):
     """One flight. ``run()`` returns a :class:`FlightResult`; it never raises for flight trouble.
 
     ``clock``: the one clock the service reads and sleeps on (default: the running loop's,
