@@ -449,15 +449,18 @@ def _sayer():
 
 
 def _fly(cfg, setup, loop_ctl, att_loop, term_names, log, say, hook=None, stopper=None):
+    from companion.service.clock import LoopClock
     from companion.service.mavsdk_adapter import MavsdkLink, redirect_mavsdk_log, restore_mavsdk_log
     from companion.service.sdnotify import SdNotifier
     from companion.service.service import FlightService
 
     redirect_mavsdk_log(lambda level, text: log.events.write("mavsdk", level=level, text=text))
-    link = MavsdkLink(tap=lambda name, sysid, compid, fields: log.tlog.put(name, sysid, compid, fields))
+    clock = LoopClock()          # the one clock: the link stamps arrivals on it, the service runs on it
+    link = MavsdkLink(tap=lambda name, sysid, compid, fields: log.tlog.put(name, sysid, compid, fields),
+                      clock=clock)
     service = FlightService(cfg, link, setup.trajectory, loop_ctl, setup.vehicle.mass_kg,
                             setup.vehicle.g, attitude_loop=att_loop, log=log, notifier=SdNotifier(),
-                            say=say, term_names=term_names)
+                            say=say, term_names=term_names, clock=clock)
 
     async def main():
         side = asyncio.create_task(hook(service, link)) if hook is not None else None

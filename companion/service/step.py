@@ -1,7 +1,8 @@
 """The flight's control step: from the snapshot and the phase's reference to the setpoint to send.
 
-This is what ``companion fly`` computes each tick (the send left out), the one thing that the
-service, ``companion bench step`` and ``companion replay`` call. It runs, in order:
+This is what ``companion fly`` computes each tick (the send left out): the one unit that the
+service calls and that ``companion bench step`` and ``companion replay`` are to call (with
+:class:`companion.service.reference.FlightReference` for the phase's reference). It runs, in order:
 
 1. the telemetry gate: a non-finite position, velocity, attitude or body rate is refused
    (:class:`companion.service.setpoint.NonFiniteSetpoint`; the service then levels and holds);
