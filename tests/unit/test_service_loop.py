@@ -259,10 +259,10 @@ async def test_a_normal_flight_streams_before_offboard_tracks_holds_lands_and_ex
     res = await fly(svc, link)
     # THEN it exits 0 having tracked the whole trajectory, and the order was right
     assert res.exit_code == EXIT_OK, res.reason
-    assert res.completed and res.tracked_s == pytest.approx(1.0, abs=0.05)
+    assert res.completed and res.tracked_s == pytest.approx(1.0, abs=1e-9)   # exact on virtual time
     t_offboard = next(t for t, c, p in link.commands if c == 176 and int(p[1]) == 6)
     streamed_before = [t for t, _ in link.sent if t < t_offboard]
-    assert streamed_before and t_offboard - streamed_before[0] >= 0.3 - 0.02
+    assert streamed_before and t_offboard - streamed_before[0] == pytest.approx(0.3, abs=1e-9)
     assert link.modes_asked()[0] == (6, 0)
     # the hover thrust read from MPC_THR_HOVER is the start of the estimate
     assert svc.hover is not None and 0.1 <= svc.hover.h <= 0.9
