@@ -25,6 +25,8 @@ from typing import Any
 
 import yaml
 
+from companion.core.errors import ParameterError
+
 __all__ = [
     "CONFIG_DIR", "ConfigError", "Field", "REQUIRED", "load_config", "load_yaml", "validate",
     "resolve_preset", "preset_names", "describe_schema",
@@ -427,22 +429,16 @@ def describe_schema(schema: dict, _prefix: str = "") -> list[str]:
 
 # ------------------------------------------------------------------------------------------------
 # Schemas and loaders of the core's files. Each loader returns the core object; a value the
-# schema lets through but the core object refuses (a ValueError "key: reason" from its
-# constructor, e.g. a vehicle that cannot hover) is reported as a ConfigError for that key.
+# schema lets through but the core object refuses (a ParameterError from its constructor, e.g. a
+# vehicle that cannot hover) is reported as a ConfigError for the error's own key.
 # ------------------------------------------------------------------------------------------------
 
 def _core_error(file, e: ValueError, default_key: str) -> ConfigError:
-    """Turn the core's ``ValueError("key: what is allowed, got value")`` into a ConfigError."""
-    text = str(e)
-    key, sep, rest = text.partition(": ")
-    keys = [k.strip() for k in key.split("/")]
-    if not sep or not all(k.replace(".", "_").replace("[", "").replace("]", "").isidentifier()
-                          for k in keys):
-        key, rest = default_key, text
-    allowed, sep, got = rest.rpartition(", got ")
-    if not sep:
-        return ConfigError(file, key, rest, _Said("a value the model refuses"))
-    return ConfigError(file, key, allowed, _Said(got))
+    """The core's :class:`ParameterError` as a ConfigError for its ``key``; any other ValueError
+    (no key to name) for ``default_key``. The message text is never read for a key."""
+    if isinstance(e, ParameterError):
+        return ConfigError(file, e.key, e.allowed, e.got)
+    return ConfigError(file, default_key, str(e), _Said("a value the model refuses"))
 
 
 VEHICLE_SCHEMA: dict = {

@@ -23,6 +23,8 @@ import math
 
 import numpy as np
 
+from companion.core.errors import ParameterError
+
 #: PX4's default MC_ROLL_P, MC_PITCH_P, MC_YAW_P (1/s): attitude error (rad) -> rate command (rad/s)
 PX4_ATTITUDE_P = (6.5, 6.5, 2.8)
 
@@ -130,14 +132,14 @@ class AttitudeLoop:
         kp = np.asarray(attitude_p, dtype=float)
         for name, a in (("inertia", inertia), ("rate_max_rad_s", rate_max), ("attitude_p", kp)):
             if a.shape != (3,) or not np.all(np.isfinite(a)) or np.any(a <= 0.0):
-                raise ValueError(f"{name} must be 3 positive finite numbers, got {a.tolist()}")
+                raise ParameterError(name, "3 positive finite numbers", a.tolist())
         self.controller = controller
         self.inertia = inertia
         self.rate_max_rad_s = rate_max
         self.attitude_p = kp
         self.gyroscopic = bool(gyroscopic)
         if not (isinstance(yaw_weight, (int, float)) and 0.0 < yaw_weight <= 1.0):
-            raise ValueError(f"yaw_weight must be in (0, 1], got {yaw_weight!r}")
+            raise ParameterError("yaw_weight", "a number in (0, 1]", yaw_weight)
         self.yaw_weight = float(yaw_weight)
         self._ix, self._iy, self._iz = inertia.tolist()
         self._rmax = rate_max.tolist()

@@ -11,6 +11,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from companion.core.errors import ParameterError
+
 #: an update whose ``dt_s`` differs from ``step_s`` by more than this fraction is "off grid"
 OFF_GRID_TOLERANCE = 0.10
 
@@ -39,24 +41,24 @@ def per_axis(value, channels: int, name: str, *, lo: float = -math.inf, hi: floa
              lo_open: bool = False, allow_inf: bool = False) -> np.ndarray:
     """A scalar or a length-``channels`` sequence as a float array of shape (channels,), range-checked.
 
-    Raises ValueError naming ``name`` and the allowed range.
+    Raises :class:`ParameterError` with ``name`` as its key and the allowed range.
     """
+    shape = f"a number or a list of {channels} numbers"
     if isinstance(value, bool):
-        raise ValueError(f"{name} must be a number or a list of {channels} numbers, got {value!r}")
+        raise ParameterError(name, shape, value)
     try:
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number or a list of {channels} numbers, got {value!r}") from None
+        raise ParameterError(name, shape, value) from None
     if a.ndim == 0:
         a = np.full(channels, float(a))
     elif a.shape != (channels,):
-        raise ValueError(f"{name} must be a number or a list of {channels} numbers, got {value!r}")
+        raise ParameterError(name, shape, value)
     if np.isnan(a).any() or (not allow_inf and not np.isfinite(a).all()):
-        raise ValueError(f"{name} must be finite{' (or inf)' if allow_inf else ''}, got {value!r}")
+        raise ParameterError(name, f"finite{' (or inf)' if allow_inf else ''}", value)
     below = (a <= lo) if lo_open else (a < lo)
     if below.any() or (a > hi).any():
-        lo_b = "(" if lo_open else "["
-        raise ValueError(f"{name} must be in {lo_b}{lo}, {hi}], got {value!r}")
+        raise ParameterError(name, f"in {'(' if lo_open else '['}{lo}, {hi}]", value)
     return a
 
 
@@ -89,9 +91,9 @@ class ControllerBase:
     def __init__(self, step_s: float, channels: int, output_limit=math.inf):
         h = float(step_s)
         if not math.isfinite(h) or h <= 0.0:
-            raise ValueError(f"step_s must be a finite number > 0, got {step_s!r}")
+            raise ParameterError("step_s", "a finite number > 0", step_s)
         if isinstance(channels, bool) or int(channels) != channels or channels < 1:
-            raise ValueError(f"channels must be an integer >= 1, got {channels!r}")
+            raise ParameterError("channels", "an integer >= 1", channels)
         self.step_s = h
         self.channels = int(channels)
         lim = per_axis(output_limit, self.channels, "output_limit", lo=0.0, lo_open=True, allow_inf=True)

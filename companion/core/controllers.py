@@ -44,8 +44,9 @@ Options (all optional, defaults in brackets):
 ``output_limit`` (every type) [inf]
     per axis, ``> 0`` (``.inf`` allowed): symmetric clamp ``|u| <= output_limit`` per channel.
 
-Invalid specs raise :class:`SpecError` (a ``ValueError``) whose ``key`` and ``allowed`` attributes
-name the offending key and what is allowed; ``companion/config.py`` turns that into exit status 2.
+Invalid specs raise :class:`SpecError` (a :class:`~companion.core.errors.ParameterError`) whose
+``key``, ``allowed`` and ``got`` name the offending key, what is allowed and what came;
+``companion/config.py`` turns that into exit status 2.
 :func:`check_spec` runs the same checks without building.
 """
 from __future__ import annotations
@@ -54,6 +55,7 @@ import math
 from typing import Any, Mapping
 
 from companion.core.controller_base import Controller
+from companion.core.errors import ParameterError
 from companion.core.fopid import FOPID
 from companion.core.fopid_splane import FOPIDSPlane
 from companion.core.pid import PID
@@ -161,12 +163,8 @@ SPEC_KEYS: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
 DEFAULTS: dict[str, Any] = {k: _copy_entry(v)["default"] for k, v in _K.items() if "default" in v}
 
 
-class SpecError(ValueError):
-    """A controller spec that cannot be built; ``key`` and ``allowed`` say where and what."""
-
-    def __init__(self, key: str, allowed: str, got: Any):
-        self.key, self.allowed, self.got = key, allowed, got
-        super().__init__(f"{key}: {allowed}; got {got!r}")
+class SpecError(ParameterError):
+    """A controller spec that cannot be built; ``key``, ``allowed`` and ``got`` say where and what."""
 
 
 def _is_number(v) -> bool:

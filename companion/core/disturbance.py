@@ -23,7 +23,7 @@ loop output it is added to.
   standard deviation ``sigma_n``, correlation time ``tau_s``; call it with increasing t.
 
 Disturbance-file keys (``build(spec, seed)``): every section is optional (absent: off); inside a
-present section every key is required unless a default is given; unknown keys raise ValueError.
+present section every key is required unless a default is given; unknown keys raise ParameterError.
 
 ``notes``                 string (optional, ignored)
 ``control_noise``         the paper's window of white noise on the control inputs
@@ -62,6 +62,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from companion.core.errors import ParameterError
+
 SECTIONS = ("control_noise", "square_wind", "constant_wind", "gusts", "turbulence")
 
 _ZERO3 = (0.0, 0.0, 0.0)
@@ -75,7 +77,7 @@ def component_seed(seed: int, index: int) -> int:
 
 def _check_seed(seed: Any) -> int:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed: a non-negative integer, got {seed!r}")
+        raise ParameterError("seed", "a non-negative integer", seed)
     return int(seed)
 
 
@@ -101,13 +103,15 @@ class ControlNoise:
     def __init__(self, seed: int, t_start_s: float, t_end_s: float, sigma_pos, sigma_att):
         self.seed = _check_seed(seed)
         if not (0.0 <= t_start_s < t_end_s):
-            raise ValueError(f"t_end_s: a number > t_start_s ({t_start_s}) >= 0, got {t_end_s}")
+            raise ParameterError("t_end_s", f"a number > t_start_s ({t_start_s}) >= 0", t_end_s)
         self.t_start_s = float(t_start_s)
         self.t_end_s = float(t_end_s)
         self.sigma_pos = np.broadcast_to(np.asarray(sigma_pos, dtype=float), (3,)).copy()
         self.sigma_att = np.broadcast_to(np.asarray(sigma_att, dtype=float), (3,)).copy()
-        if (self.sigma_pos < 0).any() or (self.sigma_att < 0).any():
-            raise ValueError("sigma_pos / sigma_att: each >= 0")
+        for key, sigma, given in (("sigma_pos_m_s2", self.sigma_pos, sigma_pos),
+                                  ("sigma_att_rad_s2", self.sigma_att, sigma_att)):
+            if (sigma < 0).any():
+                raise ParameterError(key, "each >= 0", given)
         self.reset()
 
     def reset(self) -> None:
@@ -184,7 +188,7 @@ class ConstantWind:
         self.seed = _check_seed(seed)
         f = np.asarray(force_n, dtype=float)
         if f.shape != (3,) or not np.isfinite(f).all():
-            raise ValueError(f"force_n: a list of 3 finite numbers, got {force_n!r}")
+            raise ParameterError("force_n", "a list of 3 finite numbers", force_n)
         self.force_n = f
         self.t_start_s, self.t_end_s = _window(t_start_s, t_end_s)
 
@@ -205,9 +209,9 @@ class Gusts:
         self.amplitude_n = _range("amplitude_n", amplitude_n, strictly_positive=False)
         self.duration_s = _range("duration_s", duration_s, strictly_positive=True)
         if not (math.isfinite(mean_interval_s) and mean_interval_s > 0.0):
-            raise ValueError(f"mean_interval_s: a number > 0, got {mean_interval_s!r}")
+            raise ParameterError("mean_interval_s", "a number > 0", mean_interval_s)
         if not (0.0 <= vertical_fraction <= 1.0):
-            raise ValueError(f"vertical_fraction: a number in [0, 1], got {vertical_fraction!r}")
+            raise ParameterError("vertical_fraction", "a number in [0, 1]", vertical_fraction)
         self.mean_interval_s = float(mean_interval_s)
         self.vertical_fraction = float(vertical_fraction)
         self.t_start_s, self.t_end_s = _window(t_start_s, t_end_s)
@@ -259,9 +263,9 @@ class Turbulence:
         self.seed = _check_seed(seed)
         self.sigma_n = np.broadcast_to(np.asarray(sigma_n, dtype=float), (3,)).copy()
         if (self.sigma_n < 0).any() or not np.isfinite(self.sigma_n).all():
-            raise ValueError(f"sigma_n: each >= 0, got {sigma_n!r}")
+            raise ParameterError("sigma_n", "each >= 0", sigma_n)
         if not (math.isfinite(tau_s) and tau_s > 0.0):
-            raise ValueError(f"tau_s: a number > 0, got {tau_s!r}")
+            raise ParameterError("tau_s", "a number > 0", tau_s)
         self.tau_s = float(tau_s)
         self.t_start_s, self.t_end_s = _window(t_start_s, t_end_s)
         self.reset()
@@ -332,33 +336,33 @@ def build(spec: Mapping[str, Any] | None, seed: int) -> Disturbance:
     """A :class:`Disturbance` from a disturbance-file mapping (keys in the module docstring) and
     a seed; section ``i`` of :data:`SECTIONS` is seeded with ``component_seed(seed, i)``.
 
-    Raises ``ValueError`` naming the (dotted) key on a missing, unknown or bad key.
+    Raises ``ParameterError`` naming the (dotted) key on a missing, unknown or bad key.
     """
     seed = _check_seed(seed)
     spec = dict(spec or {})
     for k in spec:
         if k not in SECTIONS and k != "notes":
-            raise ValueError(f"{k}: not a known key; allowed: notes, {', '.join(SECTIONS)}")
+            raise ParameterError(str(k), f"not a known key; allowed: notes, {', '.join(SECTIONS)}", spec[k])
     comps: dict[str, Any] = {}
     for index, name in enumerate(SECTIONS):
         if name not in spec or spec[name] is None:
             continue
         sec = spec[name]
         if not isinstance(sec, Mapping):
-            raise ValueError(f"{name}: a mapping, got {sec!r}")
+            raise ParameterError(name, "a mapping", sec)
         required, optional = _SECTION_KEYS[name]
         for k in sec:
             if k not in required | optional:
-                raise ValueError(f"{name}.{k}: not a known key; allowed: "
-                                 f"{', '.join(sorted(required | optional))}")
+                raise ParameterError(f"{name}.{k}", "not a known key; allowed: "
+                                     + ", ".join(sorted(required | optional)), sec[k])
         for k in sorted(required):
             if k not in sec:
-                raise ValueError(f"{name}.{k}: required key is missing")
+                raise ParameterError(f"{name}.{k}", "required key is missing", None)
         s = component_seed(seed, index)
         try:
             comps[name] = _make(name, sec, s)
-        except ValueError as e:
-            raise ValueError(f"{name}.{e}") from None
+        except ParameterError as e:
+            raise ParameterError(f"{name}.{e.key}", e.allowed, e.got) from None
     return Disturbance(seed, comps, spec)
 
 
@@ -383,21 +387,21 @@ def _range(name: str, v, strictly_positive: bool) -> tuple[float, float]:
     try:
         lo, hi = (float(x) for x in v)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}: a list of 2 numbers [lo, hi], got {v!r}") from None
+        raise ParameterError(name, "a list of 2 numbers [lo, hi]", v) from None
     ok = math.isfinite(lo) and math.isfinite(hi) and lo <= hi and (lo > 0.0 if strictly_positive else lo >= 0.0)
     if not ok:
         rel = "0 < lo <= hi" if strictly_positive else "0 <= lo <= hi"
-        raise ValueError(f"{name}: a list of 2 numbers [lo, hi] with {rel}, got {v!r}")
+        raise ParameterError(name, f"a list of 2 numbers [lo, hi] with {rel}", v)
     return lo, hi
 
 
 def _window(t_start_s, t_end_s) -> tuple[float, float | None]:
     if isinstance(t_start_s, bool) or not isinstance(t_start_s, (int, float)) \
             or not math.isfinite(t_start_s) or t_start_s < 0:
-        raise ValueError(f"t_start_s: a number >= 0, got {t_start_s!r}")
+        raise ParameterError("t_start_s", "a number >= 0", t_start_s)
     if t_end_s is not None and (isinstance(t_end_s, bool) or not isinstance(t_end_s, (int, float))
                                 or not t_end_s > t_start_s):
-        raise ValueError(f"t_end_s: a number > t_start_s ({t_start_s}) or null, got {t_end_s!r}")
+        raise ParameterError("t_end_s", f"a number > t_start_s ({t_start_s}) or null", t_end_s)
     return float(t_start_s), (None if t_end_s is None else float(t_end_s))
 
 
@@ -405,12 +409,12 @@ def _unit(name: str, v) -> tuple[float, float, float]:
     a = np.asarray(v, dtype=float)
     n = float(np.linalg.norm(a)) if a.shape == (3,) else 0.0
     if a.shape != (3,) or not math.isfinite(n) or n == 0.0:
-        raise ValueError(f"{name}: a list of 3 numbers, not all 0, got {v!r}")
+        raise ParameterError(name, "a list of 3 numbers, not all 0", v)
     return float(a[0] / n), float(a[1] / n), float(a[2] / n)
 
 
 def _num_or3(name: str, v):
     a = np.asarray(v, dtype=float) if not isinstance(v, bool) else np.array(np.nan)
     if a.shape not in ((), (3,)) or not np.isfinite(a).all() or (a < 0).any():
-        raise ValueError(f"{name}: a number or a list of 3 numbers, each >= 0, got {v!r}")
+        raise ParameterError(name, "a number or a list of 3 numbers, each >= 0", v)
     return a

@@ -32,6 +32,7 @@ import numpy as np
 
 from companion.core.controller_base import (ControllerBase, conditional_integration,
                                             conditional_integration3, per_axis)
+from companion.core.errors import ParameterError
 from companion.core.fractional import RebuiltIntegral, make_operator
 from companion.core.pid import integral_state_limit
 
@@ -53,11 +54,11 @@ class FOPID(ControllerBase):
         self.kd = per_axis(kd, c, "kd", lo=0.0)
         lam, mu = float(lam), float(mu)
         if not (math.isfinite(lam) and 0.0 < lam < 2.0):
-            raise ValueError(f"lam (integral order) must be in (0, 2), got {lam}")
+            raise ParameterError("lam", "the integral order, in (0, 2)", lam)
         if not (math.isfinite(mu) and 0.0 < mu < 2.0):
-            raise ValueError(f"mu (derivative order) must be in (0, 2), got {mu}")
+            raise ParameterError("mu", "the derivative order, in (0, 2)", mu)
         if derivative not in DERIVATIVE_MODES:
-            raise ValueError(f"derivative must be one of {DERIVATIVE_MODES}, got {derivative!r}")
+            raise ParameterError("derivative", f"one of {DERIVATIVE_MODES}", derivative)
         self.lam, self.mu = lam, mu
         self.derivative = derivative
         self.prime = bool(prime)

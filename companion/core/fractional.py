@@ -34,6 +34,8 @@ from typing import Sequence
 
 import numpy as np
 
+from companion.core.errors import ParameterError
+
 __all__ = [
     "gl_weights",
     "gl_full_history",
@@ -54,20 +56,20 @@ DISCRETIZATIONS = ("tustin", "matched")
 def _check_step(step_s: float) -> float:
     h = float(step_s)
     if not math.isfinite(h) or h <= 0.0:
-        raise ValueError(f"step_s must be a finite number > 0, got {step_s!r}")
+        raise ParameterError("step_s", "a finite number > 0", step_s)
     return h
 
 
 def _check_order(order: float) -> float:
     a = float(order)
     if not math.isfinite(a):
-        raise ValueError(f"order must be finite, got {order!r}")
+        raise ParameterError("order", "a finite number", order)
     return a
 
 
 def _check_channels(channels: int) -> int:
     if isinstance(channels, bool) or int(channels) != channels or channels < 1:
-        raise ValueError(f"channels must be an integer >= 1, got {channels!r}")
+        raise ParameterError("channels", "an integer >= 1", channels)
     return int(channels)
 
 
@@ -92,7 +94,7 @@ def gl_weights(order: float, n: int) -> np.ndarray:
     """
     a = _check_order(order)
     if int(n) != n or n < 1:
-        raise ValueError(f"n must be an integer >= 1, got {n!r}")
+        raise ParameterError("n", "an integer >= 1", n)
     n = int(n)
     w = np.empty(n)
     w[0] = 1.0
@@ -137,7 +139,7 @@ class GrunwaldLetnikov:
         self.step_s = _check_step(step_s)
         self.channels = _check_channels(channels)
         if isinstance(memory, bool) or int(memory) != memory or memory < 1:
-            raise ValueError(f"memory must be an integer >= 1 (samples), got {memory!r}")
+            raise ParameterError("memory", "an integer >= 1 (samples)", memory)
         self.memory = int(memory)
         w = gl_weights(self.order, self.memory) * self.step_s ** (-self.order)
         self.weights = w                                   # w_j h^-a, j = 0..memory-1
@@ -223,12 +225,12 @@ def oustaloup_zpk(order: float, band_rad_s: tuple[float, float], n: int):
     """
     a = _check_order(order)
     if not -1.0 < a < 1.0:
-        raise ValueError(f"the Oustaloup filter approximates orders in (-1, 1), got {a}")
+        raise ParameterError("order", "in (-1, 1) (the orders the Oustaloup filter approximates)", a)
     lo, hi = (float(v) for v in band_rad_s)
     if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
-        raise ValueError(f"band_rad_s must be [lo, hi] with 0 < lo < hi, got {list(band_rad_s)}")
+        raise ParameterError("band_rad_s", "[lo, hi] with 0 < lo < hi", list(band_rad_s))
     if int(n) != n or n < 1:
-        raise ValueError(f"n (Oustaloup order) must be an integer >= 1, got {n!r}")
+        raise ParameterError("n", "an integer >= 1 (the Oustaloup order)", n)
     n = int(n)
     k = np.arange(-n, n + 1, dtype=float)
     ratio = hi / lo
@@ -279,7 +281,7 @@ class Oustaloup:
         self.step_s = h = _check_step(step_s)
         self.channels = _check_channels(channels)
         if discretization not in DISCRETIZATIONS:
-            raise ValueError(f"discretization must be one of {DISCRETIZATIONS}, got {discretization!r}")
+            raise ParameterError("discretization", f"one of {DISCRETIZATIONS}", discretization)
         self.discretization = discretization
         self.band_rad_s = (float(band_rad_s[0]), float(band_rad_s[1]))
         self.n = int(n)
@@ -290,9 +292,10 @@ class Oustaloup:
             zeros, poles, gain = oustaloup_zpk(frac, self.band_rad_s, self.n)
             w0 = math.sqrt(self.band_rad_s[0] * self.band_rad_s[1])
             if discretization == "tustin" and w0 >= math.pi / h:
-                raise ValueError(
-                    f"band_rad_s centre sqrt(lo hi) = {w0:.6g} rad/s must be below the Nyquist "
-                    f"frequency pi/step_s = {math.pi / h:.6g} rad/s for the Tustin discretisation")
+                raise ParameterError(
+                    "band_rad_s", f"a band whose centre sqrt(lo hi) (here {w0:.6g} rad/s) is below "
+                    f"the Nyquist frequency pi/step_s = {math.pi / h:.6g} rad/s (Tustin)",
+                    list(self.band_rad_s))
             self._k_tustin = w0 / math.tan(w0 * h / 2.0)
             for i, (z, p) in enumerate(zip(zeros, poles)):
                 sections.append(self._section(float(z), float(p), gain if i == 0 else 1.0))
@@ -415,7 +418,7 @@ def make_operator(order: float, step_s: float, method: str = "gl", channels: int
     """
     a = _check_order(order)
     if method not in OPERATOR_METHODS:
-        raise ValueError(f"operator method must be one of {OPERATOR_METHODS}, got {method!r}")
+        raise ParameterError("operator", f"one of {OPERATOR_METHODS}", method)
     if a == 0.0:
         return Identity(step_s, channels)
     if method == "gl":
@@ -445,13 +448,13 @@ class RebuiltIntegral:
                  channels: int = 1, discretization: str = "tustin"):
         lam = _check_order(lam)
         if not 0.0 < lam < 2.0:
-            raise ValueError(f"lam (integral order) must be in (0, 2), got {lam}")
+            raise ParameterError("lam", "the integral order, in (0, 2)", lam)
         self.lam = lam
         self.step_s = _check_step(step_s)
         self.channels = _check_channels(channels)
         lim = np.broadcast_to(np.asarray(limit, dtype=float), (self.channels,)).copy()
         if np.isnan(lim).any() or (lim < 0.0).any():
-            raise ValueError(f"integral limit must be >= 0 (inf allowed), got {limit!r}")
+            raise ParameterError("integral_limit", ">= 0 (inf allowed)", limit)
         self.limit = lim
         self._neg_limit = -lim
         self._clamped = bool(np.isfinite(lim).any())

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.core import quaternion as quat
+from companion.core.errors import ParameterError
 
 _EPS = 1e-9
 
@@ -179,15 +180,20 @@ class PositionLoop:
         for name, val in (("mass_kg", mass_kg), ("g", g), ("tilt_max_rad", tilt_max_rad),
                           ("thrust_min_n", thrust_min_n), ("thrust_max_n", thrust_max_n)):
             if not isinstance(val, (int, float)) or not math.isfinite(val):
-                raise ValueError(f"{name} must be a finite number, got {val!r}")
-        if mass_kg <= 0.0 or g <= 0.0:
-            raise ValueError(f"mass_kg and g must be positive, got {mass_kg}, {g}")
+                raise ParameterError(name, "a finite number", val)
+        for name, val in (("mass_kg", mass_kg), ("g", g)):
+            if val <= 0.0:
+                raise ParameterError(name, "a number > 0", val)
         if not 0.0 < tilt_max_rad < 0.5 * math.pi:
-            raise ValueError(f"tilt_max_rad must be in (0, pi/2), got {tilt_max_rad}")
-        if not 0.0 <= thrust_min_n < thrust_max_n:
-            raise ValueError(f"need 0 <= thrust_min_n < thrust_max_n, got {thrust_min_n}, {thrust_max_n}")
+            raise ParameterError("tilt_max_rad", "a number in (0, pi/2)", tilt_max_rad)
+        if not 0.0 <= thrust_min_n:
+            raise ParameterError("thrust_min_n", "a number >= 0", thrust_min_n)
+        if not thrust_min_n < thrust_max_n:
+            raise ParameterError("thrust_max_n", f"a number > thrust_min_n ({thrust_min_n:g} N)",
+                                 thrust_max_n)
         if mass_kg * g >= thrust_max_n:
-            raise ValueError(f"thrust_max_n {thrust_max_n} N cannot hold the weight {mass_kg * g:.3f} N")
+            raise ParameterError("thrust_max_n", f"a thrust (N) that holds the weight {mass_kg * g:.3f} N",
+                                 thrust_max_n)
         self.controller = controller
         self.mass_kg = float(mass_kg)
         self.g = float(g)
@@ -196,7 +202,7 @@ class PositionLoop:
         self.thrust_max_n = float(thrust_max_n)
         self.feedforward = bool(feedforward)
         if thrust_projection not in THRUST_PROJECTIONS:
-            raise ValueError(f"thrust_projection must be one of {THRUST_PROJECTIONS}, got {thrust_projection!r}")
+            raise ParameterError("thrust_projection", f"one of {THRUST_PROJECTIONS}", thrust_projection)
         self.thrust_projection = thrust_projection
 
     @property

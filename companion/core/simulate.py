@@ -44,6 +44,7 @@ import numpy as np
 
 from companion.core import controllers, disturbance as disturbance_mod, metrics
 from companion.core.attitude_loop import AttitudeLoop, error_vector_fast
+from companion.core.errors import ParameterError
 from companion.core.mixer import Mixer
 from companion.core.position_loop import THRUST_PROJECTIONS, PositionLoop
 from companion.core.quadrotor import Quadrotor
@@ -86,12 +87,12 @@ class LoopSettings:
     def from_mapping(cls, loop: Mapping[str, Any] | None, vehicle: VehicleParams) -> "LoopSettings":
         """From a gain file's ``loop`` section (None or missing keys: PX4 defaults).
 
-        Raises ``ValueError("loop.<key>: <allowed>, got <value>")``.
+        Raises ``ParameterError("loop.<key>", <allowed>, <value>)``.
         """
         d = dict(LOOP_DEFAULTS)
         for k, v in (loop or {}).items():
             if k not in LOOP_KEYS:
-                raise ValueError(f"loop.{k}: not a known key; allowed: {', '.join(LOOP_KEYS)}, got {v!r}")
+                raise ParameterError(f"loop.{k}", f"not a known key; allowed: {', '.join(LOOP_KEYS)}", v)
             d[k] = v
 
         def num(key, lo, hi, lo_open, hi_open):
@@ -99,26 +100,26 @@ class LoopSettings:
             ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
             ok = ok and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
             if not ok:
-                raise ValueError(f"loop.{key}: {LOOP_KEYS[key]}, got {v!r}")
+                raise ParameterError(f"loop.{key}", LOOP_KEYS[key], v)
             return float(v)
 
         tilt = num("tilt_max_deg", 0.0, 90.0, True, True)
         tmin = num("thrust_min_norm", 0.0, 1.0, False, True)
         tmax = num("thrust_max_norm", 0.0, 1.0, True, False)
         if tmax <= tmin or tmax * vehicle.max_thrust_n <= vehicle.weight_n:
-            raise ValueError(f"loop.thrust_max_norm: {LOOP_KEYS['thrust_max_norm']} (hover needs "
-                             f"{vehicle.hover_thrust_norm:.3f} on {vehicle.name}), got {tmax!r}")
+            raise ParameterError("loop.thrust_max_norm", f"{LOOP_KEYS['thrust_max_norm']} (hover "
+                                 f"needs {vehicle.hover_thrust_norm:.3f} on {vehicle.name})", tmax)
         r = d["rate_max_deg_s"]
         rl = list(r) if isinstance(r, (list, tuple)) else [r, r, r]
         if len(rl) != 3 or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
                                    and math.isfinite(x) and x > 0 for x in rl):
-            raise ValueError(f"loop.rate_max_deg_s: {LOOP_KEYS['rate_max_deg_s']}, got {r!r}")
+            raise ParameterError("loop.rate_max_deg_s", LOOP_KEYS["rate_max_deg_s"], r)
         ff = d["feedforward"]
         if not isinstance(ff, bool):
-            raise ValueError(f"loop.feedforward: {LOOP_KEYS['feedforward']}, got {ff!r}")
+            raise ParameterError("loop.feedforward", LOOP_KEYS["feedforward"], ff)
         tp = d["thrust_projection"]
         if tp not in THRUST_PROJECTIONS:
-            raise ValueError(f"loop.thrust_projection: {LOOP_KEYS['thrust_projection']}, got {tp!r}")
+            raise ParameterError("loop.thrust_projection", LOOP_KEYS["thrust_projection"], tp)
         yw = num("yaw_weight", 0.0, 1.0, True, False)
         return cls(math.radians(tilt), tmin * vehicle.max_thrust_n, tmax * vehicle.max_thrust_n,
                    tuple(math.radians(float(x)) for x in rl), ff, tp, yw)
@@ -211,7 +212,7 @@ def _ratio(fast: float, slow: float, what: str) -> int:
     r = fast / slow
     n = int(round(r))
     if n < 1 or abs(r - n) > 1e-9 * max(1.0, r):
-        raise ValueError(f"{what}: must be an integer multiple, got {fast:g} / {slow:g} = {r:g}")
+        raise ParameterError(what, f"an integer multiple, here {fast:g} / {slow:g}", r)
     return n
 
 
@@ -222,7 +223,7 @@ def _start_point(trajectory, start_m) -> np.ndarray:
         start_m = trajectory.sample(0.0).p
     p0 = np.asarray(start_m, dtype=float)
     if p0.shape != (3,) or not np.isfinite(p0).all():
-        raise ValueError(f"start_m: 3 finite numbers (NED, m), got {start_m!r}")
+        raise ParameterError("start_m", "3 finite numbers (NED, m)", start_m)
     return p0
 
 
@@ -244,12 +245,12 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
         duration_s = float(trajectory.duration_s)
     duration_s = float(duration_s)
     if not (math.isfinite(duration_s) and duration_s > 0.0):
-        raise ValueError(f"duration_s: a number > 0, got {duration_s!r}")
+        raise ParameterError("duration_s", "a number > 0", duration_s)
     for name, v in (("rate_pos_hz", rate_pos_hz), ("rate_att_hz", rate_att_hz), ("physics_hz", physics_hz)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise ValueError(f"{name}: a number > 0, got {v!r}")
+            raise ParameterError(name, "a number > 0", v)
     if physics_hz < 1000.0:
-        raise ValueError(f"physics_hz: at least 1000, got {physics_hz!r}")
+        raise ParameterError("physics_hz", "at least 1000", physics_hz)
     n_att = _ratio(rate_att_hz, rate_pos_hz, "rate_att_hz / rate_pos_hz")
     n_phys = _ratio(physics_hz, rate_att_hz, "physics_hz / rate_att_hz")
     dt_pos, dt_att, dt_phys = 1.0 / rate_pos_hz, 1.0 / rate_att_hz, 1.0 / physics_hz

@@ -14,7 +14,7 @@ Every trajectory says where it starts (``sample(0.0).p``) so a flight can fly a 
 to it, and samples at t beyond ``duration_s`` continue the same formula (the caller stops).
 
 Trajectory-file keys (``build(spec)``; ``kind`` selects the rest; every key below is required
-unless a default is given; unknown keys raise ``ValueError``):
+unless a default is given; unknown keys raise ``ParameterError``):
 
 common to all kinds
     ``kind``          "spiral" | "circle" | "figure8" | "hover"
@@ -62,6 +62,8 @@ from dataclasses import dataclass
 from typing import Any, Mapping, Protocol
 
 import numpy as np
+
+from companion.core.errors import ParameterError
 
 KINDS = ("spiral", "circle", "figure8", "hover")
 FRAMES = ("ned", "paper")
@@ -231,47 +233,48 @@ def _num(spec: Mapping, key: str, default: Any = None, *, lo: float | None = Non
          hi: float | None = None, positive: bool = False, nonzero: bool = False) -> float:
     if key not in spec:
         if default is None:
-            raise ValueError(f"{key}: required key is missing")
+            raise ParameterError(key, "required key is missing", None)
         return float(default)
     v = spec[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ValueError(f"{key}: a finite number, got {v!r}")
+        raise ParameterError(key, "a finite number", v)
     v = float(v)
     if positive and v <= 0.0:
-        raise ValueError(f"{key}: a number > 0, got {v:g}")
+        raise ParameterError(key, "a number > 0", v)
     if nonzero and v == 0.0:
-        raise ValueError(f"{key}: a number other than 0, got {v:g}")
+        raise ParameterError(key, "a number other than 0", v)
     if (lo is not None and v < lo) or (hi is not None and v > hi):
-        raise ValueError(f"{key}: a number in [{lo:g}, {hi:g}], got {v:g}")
+        raise ParameterError(key, f"a number in [{lo:g}, {hi:g}]", v)
     return v
 
 
 def _vec(spec: Mapping, key: str, n: int, positive: bool = False) -> tuple[float, ...]:
     if key not in spec:
-        raise ValueError(f"{key}: required key is missing")
+        raise ParameterError(key, "required key is missing", None)
     v = spec[key]
     if (not isinstance(v, (list, tuple)) or len(v) != n
             or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x)
                    for x in v)):
-        raise ValueError(f"{key}: a list of {n} finite numbers, got {v!r}")
+        raise ParameterError(key, f"a list of {n} finite numbers", v)
     if positive and any(x <= 0 for x in v):
-        raise ValueError(f"{key}: a list of {n} numbers, each > 0, got {list(v)!r}")
+        raise ParameterError(key, f"a list of {n} numbers, each > 0", list(v))
     return tuple(float(x) for x in v)
 
 
 def _choice(spec: Mapping, key: str, choices: tuple[str, ...], default: str | None) -> str:
     v = spec.get(key, default)
     if v is None:
-        raise ValueError(f"{key}: required key is missing")
+        raise ParameterError(key, "required key is missing", None)
     if v not in choices:
-        raise ValueError(f"{key}: one of {', '.join(repr(c) for c in choices)}, got {v!r}")
+        raise ParameterError(key, f"one of {', '.join(repr(c) for c in choices)}", v)
     return v
 
 
 def build(spec: Mapping[str, Any]) -> Trajectory:
     """A trajectory from a trajectory-file mapping; keys, units and ranges in the module docstring.
 
-    Raises ``ValueError`` naming the key on a missing, unknown or bad key.
+    Raises :class:`~companion.core.errors.ParameterError` (its ``key``) on a missing, unknown or
+    bad key.
     """
     traj = _build(spec)
     if spec.get("start_m") is not None:
@@ -287,8 +290,8 @@ def _build(spec: Mapping[str, Any]):
         allowed = allowed - {"ramp_s"}
     for k in spec:
         if k not in allowed:
-            raise ValueError(f"{k}: not a known key of a {kind!r} trajectory; allowed: "
-                             f"{', '.join(sorted(allowed))}")
+            raise ParameterError(str(k), f"not a known key of a {kind!r} trajectory; allowed: "
+                                         f"{', '.join(sorted(allowed))}", spec[k])
     frame = _choice(spec, "frame", FRAMES, "ned")
     yaw = _choice(spec, "yaw", YAW_MODES, "constant")
     duration = _num(spec, "duration_s", positive=True)

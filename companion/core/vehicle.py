@@ -10,7 +10,7 @@ Thrust map for normalised thrust (PX4 with THR_MDL_FAC = 1 style, design.md):
 
 YAML keys of a vehicle file are exactly the field names of :class:`VehicleParams` (all required),
 plus an optional free-text ``notes``. Units and allowed ranges (checked by ``__post_init__``, which
-raises ``ValueError`` naming the key):
+raises ``ParameterError`` naming the key):
 
 ======================  ============================  ==========================================
 key                     unit / type                   allowed
@@ -42,6 +42,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from companion.core.errors import ParameterError
+
 LAYOUTS = ("+", "x")
 
 _VECTOR_FIELDS = ("inertia", "drag_linear", "drag_angular")
@@ -51,24 +53,24 @@ def _vec3(name: str, value: Any, minimum: float, strict: bool) -> np.ndarray:
     try:
         a = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}: a list of 3 numbers, got {value!r}") from None
+        raise ParameterError(name, "a list of 3 numbers", value) from None
     if a.shape != (3,):
-        raise ValueError(f"{name}: a list of 3 numbers, got {value!r}")
+        raise ParameterError(name, "a list of 3 numbers", value)
     bad = ~np.isfinite(a) | ((a <= minimum) if strict else (a < minimum))
     if bad.any():
         rel = ">" if strict else ">="
-        raise ValueError(f"{name}: 3 numbers, each {rel} {minimum:g}, got {a.tolist()}")
+        raise ParameterError(name, f"3 numbers, each {rel} {minimum:g}", a.tolist())
     a.setflags(write=False)
     return a
 
 
 def _number(name: str, value: Any, minimum: float, strict: bool) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ValueError(f"{name}: a number, got {value!r}")
+        raise ParameterError(name, "a number", value)
     v = float(value)
     if not math.isfinite(v) or (v <= minimum if strict else v < minimum):
         rel = ">" if strict else ">="
-        raise ValueError(f"{name}: a number {rel} {minimum:g}, got {value!r}")
+        raise ParameterError(name, f"a number {rel} {minimum:g}", value)
     return v
 
 
@@ -96,9 +98,9 @@ class VehicleParams:
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
-            raise ValueError(f"name: a non-empty string, got {self.name!r}")
+            raise ParameterError("name", "a non-empty string", self.name)
         if self.layout not in LAYOUTS:
-            raise ValueError(f"layout: one of '+', 'x', got {self.layout!r}")
+            raise ParameterError("layout", "one of '+', 'x'", self.layout)
         s = object.__setattr__
         s(self, "mass_kg", _number("mass_kg", self.mass_kg, 0.0, True))
         s(self, "g", _number("g", self.g, 0.0, True))
@@ -112,17 +114,17 @@ class VehicleParams:
         s(self, "drag_linear", _vec3("drag_linear", self.drag_linear, 0.0, False))
         s(self, "drag_angular", _vec3("drag_angular", self.drag_angular, 0.0, False))
         if self.rotor_max_rad_s <= self.rotor_min_rad_s:
-            raise ValueError(f"rotor_max_rad_s: a number > rotor_min_rad_s ({self.rotor_min_rad_s:g}),"
-                             f" got {self.rotor_max_rad_s:g}")
+            raise ParameterError("rotor_max_rad_s", f"a number > rotor_min_rad_s ({self.rotor_min_rad_s:g})",
+                                 self.rotor_max_rad_s)
         i = self.inertia
         for k in range(3):
             if i[k] > 1.01 * (i[(k + 1) % 3] + i[(k + 2) % 3]):
-                raise ValueError(f"inertia: each principal moment at most the sum of the other two "
-                                 f"(a rigid body), got {i.tolist()}")
+                raise ParameterError("inertia", "each principal moment at most the sum of the other "
+                                     "two (a rigid body)", i.tolist())
         if self.max_thrust_n <= self.weight_n:
-            raise ValueError(
-                f"rotor_max_rad_s / thrust_coeff: the vehicle must be able to hover, i.e. "
-                f"4 b w_max^2 > m g ({self.weight_n:.3f} N), got max thrust {self.max_thrust_n:.3f} N")
+            raise ParameterError(
+                "rotor_max_rad_s / thrust_coeff", f"the vehicle must be able to hover, i.e. the max "
+                f"thrust 4 b w_max^2 (N) > m g ({self.weight_n:.3f} N)", round(self.max_thrust_n, 3))
 
     # -- derived quantities ---------------------------------------------------------------------
     @property
@@ -173,15 +175,16 @@ class VehicleParams:
     def from_mapping(cls, d: Mapping[str, Any]) -> "VehicleParams":
         """Build from a vehicle-file mapping: exactly the field names, plus optional ``notes``.
 
-        Raises ``ValueError`` naming the key for a missing or unknown key or a bad value.
+        Raises ``ParameterError`` (its ``key``) for a missing or unknown key or a bad value.
         """
         names = cls.field_names()
         unknown = [k for k in d if k not in names and k != "notes"]
         if unknown:
-            raise ValueError(f"{unknown[0]}: not a known key; allowed: {', '.join(names)}, notes")
+            raise ParameterError(unknown[0], f"not a known key; allowed: {', '.join(names)}, notes",
+                                 d[unknown[0]])
         missing = [k for k in names if k not in d]
         if missing:
-            raise ValueError(f"{missing[0]}: required key is missing")
+            raise ParameterError(missing[0], "required key is missing", None)
         return cls(**{k: d[k] for k in names})
 
     def to_mapping(self) -> dict[str, Any]:

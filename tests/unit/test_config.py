@@ -409,3 +409,47 @@ def test_a_wheel_carries_every_preset_folder_as_data_files():
         dest = "share/companion/" + f.parent.relative_to(root).as_posix()
         assert any(fnmatch.fnmatch(rel, pat) for pat in data.get(dest, [])), \
             f"{rel}: not in [tool.setuptools.data-files] {dest!r}"
+
+
+# ------------------------------------------------------------------------------------------------
+# The core's errors are structured: the key reported is the error's key, never read from its text
+# ------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("text", ["mass_kg: a number in [0, 1], got 3", "", "no colon at all",
+                                  "rotor_min_rad_s / g: reworded, got 7"])
+def test_a_reworded_core_message_cannot_change_the_key_reported(tmp_path, monkeypatch, text):
+    # GIVEN the vehicle model refusing a good file with a ParameterError for thrust_coeff whose
+    # message text says anything at all (a reworded message, or one naming another key)
+    from companion.core import errors, vehicle
+
+    class Reworded(errors.ParameterError):
+        def __str__(self) -> str:
+            return text
+
+    def refuse(cls, d):
+        raise Reworded("thrust_coeff", "whatever the core now says", 1.2e-5)
+
+    monkeypatch.setattr(vehicle.VehicleParams, "from_mapping", classmethod(refuse))
+    path = _write(tmp_path, "v.yaml", _vehicle_yaml())
+    # WHEN loaded  THEN the ConfigError names the error's key, allowed and got, whatever its text
+    with pytest.raises(ConfigError) as info:
+        config.load_vehicle(path)
+    assert (info.value.key, info.value.allowed, info.value.got) == (
+        "thrust_coeff", "whatever the core now says", 1.2e-5)
+    assert str(info.value) == f"{path}: thrust_coeff: whatever the core now says, got 1.2e-05"
+
+
+def test_every_core_refusal_a_loader_reports_carries_the_key_the_file_spells(tmp_path):
+    # GIVEN values each schema lets through but the core refuses (cross-key checks)
+    cases = [
+        (config.load_vehicle, _vehicle_yaml(rotor_min_rad_s=950.0), "rotor_max_rad_s"),
+        (config.load_trajectory, "kind: circle\nduration_s: 5\ncenter_m: [0, 0, -3]\n"
+                                 "radius_m: 2\nomega_rad_s: 0\n", "omega_rad_s"),
+        (config.load_disturbance, "gusts:\n  amplitude_n: [3, 1]\n  duration_s: [1, 2]\n"
+                                  "  mean_interval_s: 4\n", "gusts.amplitude_n"),
+    ]
+    for loader, text, key in cases:
+        with pytest.raises(ConfigError) as info:
+            loader(_write(tmp_path, "f.yaml", text))
+        # THEN the key comes from the core's ParameterError, as the file spells it
+        assert info.value.key == key, str(info.value)
