@@ -1,14 +1,13 @@
-"""Configuration files: YAML loading and schema checks (design.md, "Configuration files").
+"""The project's configuration files: where the presets are, their schemas and their loaders
+(design.md, "Configuration files").
 
-Every YAML file the project reads is described by a *schema*: a dict ``{key: Field | schema}``
-(a nested dict is a nested mapping). :func:`validate` checks a parsed document against a schema
-and returns it with the defaults filled in; anything wrong raises :class:`ConfigError`, whose text
-names the file, the dotted key and what is allowed::
-
-    configs/vehicles/z410.yaml: inertia: list of 3 numbers, each in [1e-06, 100], got [0.02, 0.02]
-
-The CLI turns a ConfigError into exit status 2 with that message alone on stderr (a user's mistake
-is not a crash: no traceback). A missing file and a YAML syntax error are reported the same way.
+Each loader reads ``configs/<kind>/<name>.yaml`` (or a path), checks it against its schema
+(:mod:`companion.schema`: unknown / missing key, wrong type, out of range) and builds the core
+object; a value the schema lets through but the core refuses (a cross-key check, e.g. a vehicle
+that cannot hover) comes back from the core as a
+:class:`~companion.core.errors.ParameterError`, reported as a :class:`ConfigError` for that key
+(``e.key``, ``e.allowed``, ``e.got``: the message text is never read). Any ConfigError names the
+file, the dotted key and what is allowed; the CLI exits with status 2 and that one line.
 
 Preset names: ``resolve_preset("vehicles", "z410")`` is ``CONFIG_DIR / "vehicles" / "z410.yaml"``;
 a value containing ``/`` or ending in ``.yaml`` is a path and used as given.
@@ -19,13 +18,12 @@ import math
 import os
 import sys
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import yaml
+from typing import Any, Callable
 
 from companion.core.errors import ParameterError
+from companion.schema import (NUMBER_OR_LIST3, REQUIRED, ConfigError, Field, Said, describe_schema,
+                              load_config, load_yaml, tagged_schema, validate)
 
 __all__ = [
     "CONFIG_DIR", "ConfigError", "Field", "REQUIRED", "load_config", "load_yaml", "validate",
@@ -57,333 +55,6 @@ def _default_config_dir() -> Path:
 CONFIG_DIR: Path = _default_config_dir()
 
 
-class _Required:
-    """Marker: the key has no default and must be present."""
-
-    def __repr__(self) -> str:
-        return "REQUIRED"
-
-
-REQUIRED = _Required()
-
-NUMBER_OR_LIST3 = "number-or-list3"
-_KINDS = (float, int, str, bool, list, dict, NUMBER_OR_LIST3)
-_KIND_NAMES = {float: "number", int: "integer", str: "string", bool: "boolean (true/false)",
-               list: "list", dict: "mapping", NUMBER_OR_LIST3: "a number or a list of 3 numbers"}
-
-
-class ConfigError(Exception):
-    """A configuration file is wrong. ``str(e) == "<file>: <dotted.key>: <allowed>, got <value>"``."""
-
-    def __init__(self, file, key: str, allowed: str, got: Any = None, *, has_value: bool = True):
-        self.file = str(file)
-        self.key = key
-        self.allowed = allowed
-        self.got = got
-        self.has_value = has_value
-        super().__init__(str(self))
-
-    def __str__(self) -> str:
-        got = _show(self.got) if self.has_value else "nothing (the key is missing)"
-        return f"{self.file}: {self.key}: {self.allowed}, got {got}"
-
-
-class _Said(str):
-    """A description of what was found (printed as is, not quoted like a string value)."""
-
-
-def _show(value: Any) -> str:
-    if isinstance(value, _Said):
-        return str(value)
-    if isinstance(value, str):
-        return repr(value)
-    if isinstance(value, Mapping):
-        return "a mapping" if value else "an empty mapping"
-    text = repr(value)
-    return text if len(text) <= 80 else text[:77] + "..."
-
-
-def _fmt_num(x: float) -> str:
-    return f"{x:g}" if isinstance(x, float) else str(x)
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-@dataclass(frozen=True)
-class Field:
-    """One value in a schema.
-
-    ``kind``: ``float`` (a finite number; ints are accepted and converted), ``int``, ``str``,
-    ``bool``, ``list``, ``dict`` or ``"number-or-list3"``. ``min``/``max``: inclusive bounds (per
-    item for lists); ``max=math.inf`` (``min=-math.inf``) also admits YAML's ``.inf`` (``-.inf``). ``choices``: the allowed values. ``length``: the list length. ``item``: a
-    Field (or a schema dict) every list item / mapping value must satisfy. ``default``: the value
-    when the key is absent (``REQUIRED``: it must be present; ``None``: optional, may be null).
-    """
-
-    kind: Any
-    min: float | None = None
-    max: float | None = None
-    choices: tuple | None = None
-    length: int | None = None
-    item: Any = None
-    default: Any = REQUIRED
-    doc: str = ""
-
-    def __init__(self, kind, *, min=None, max=None, choices=None, length=None, item=None,
-                 default=REQUIRED, doc=""):
-        if kind not in _KINDS:
-            raise TypeError(f"Field kind must be one of {_KINDS}, got {kind!r}")
-        object.__setattr__(self, "kind", kind)
-        object.__setattr__(self, "min", min)
-        object.__setattr__(self, "max", max)
-        object.__setattr__(self, "choices", tuple(choices) if choices is not None else None)
-        object.__setattr__(self, "length", length)
-        object.__setattr__(self, "item", item)
-        object.__setattr__(self, "default", default)
-        object.__setattr__(self, "doc", doc)
-
-    @property
-    def required(self) -> bool:
-        return self.default is REQUIRED
-
-    # -- the "what is allowed" text ---------------------------------------------------------
-    def _bounds(self) -> str:
-        text = self._finite_bounds()
-        if self.max == math.inf or self.min == -math.inf:
-            text += (" " if text else "") + "(.inf allowed)"
-        return text
-
-    def _finite_bounds(self) -> str:
-        lo = None if self.min == -math.inf else self.min
-        hi = None if self.max == math.inf else self.max
-        if lo is not None and hi is not None:
-            return f"in [{_fmt_num(lo)}, {_fmt_num(hi)}]"
-        if lo is not None:
-            return f">= {_fmt_num(lo)}"
-        if hi is not None:
-            return f"<= {_fmt_num(hi)}"
-        return ""
-
-    def describe(self) -> str:
-        if self.choices is not None:
-            text = "one of " + ", ".join(_show(c) for c in self.choices)
-        elif self.kind is list:
-            n = f"list of {self.length}" if self.length is not None else "list of"
-            if isinstance(self.item, Field):
-                text = f"{n} {_plural(self.item.describe())}"
-            elif isinstance(self.item, dict):
-                text = f"{n} mappings"
-            else:
-                b = self._bounds()
-                text = f"{n} numbers, each {b}" if b else f"{n} values"
-        elif self.kind == NUMBER_OR_LIST3:
-            b = self._bounds()
-            text = "a number or a list of 3 numbers" + (f", each {b}" if b else "")
-        elif self.kind is dict:
-            text = "a mapping"
-            if isinstance(self.item, Field):
-                text += f" whose values are {self.item.describe()}"
-        else:
-            text = _KIND_NAMES[self.kind]
-            b = self._bounds()
-            if b:
-                text += " " + b
-        if not self.required and self.default is None:
-            text += " (or null)"
-        return text
-
-
-def _plural(desc: str) -> str:
-    for s, p in (("number", "numbers"), ("integer", "integers"), ("string", "strings"),
-                 ("boolean", "booleans")):
-        if desc.startswith(s):
-            return p + desc[len(s):].replace(" in [", ", each in [").replace(" >= ", ", each >= ") \
-                .replace(" <= ", ", each <= ")
-    return desc
-
-
-def _in_choices(v: Any, choices: tuple) -> bool:
-    """``v in choices`` without Python's True == 1 and 1 == 1.0 surprises across kinds."""
-    for c in choices:
-        if _is_number(v) and _is_number(c):
-            if v == c:
-                return True
-        elif type(v) is type(c) and v == c:
-            return True
-    return False
-
-
-def _check_number(v: Any, f: Field, file: str, key: str, allowed: str, integer: bool) -> Any:
-    if integer:
-        if not isinstance(v, int) or isinstance(v, bool):
-            raise ConfigError(file, key, allowed, v)
-    else:
-        if not _is_number(v) or math.isnan(v):
-            raise ConfigError(file, key, allowed, v)
-        v = float(v)
-        # infinity only where a bound says so: max=math.inf allows .inf, min=-math.inf allows -.inf
-        if math.isinf(v) and not ((v > 0 and f.max == math.inf) or (v < 0 and f.min == -math.inf)):
-            raise ConfigError(file, key, allowed, v)
-    if (f.min is not None and v < f.min) or (f.max is not None and v > f.max):
-        raise ConfigError(file, key, allowed, v)
-    return v
-
-
-def _check_field(v: Any, f: Field, file: str, key: str) -> Any:
-    allowed = f.describe()
-    if v is None:
-        if not f.required and f.default is None:
-            return None
-        raise ConfigError(file, key, allowed, v)
-    if f.choices is not None and f.kind is not list:
-        if not _in_choices(v, f.choices):
-            raise ConfigError(file, key, allowed, v)
-        return float(v) if f.kind is float else v
-    k = f.kind
-    if k is float:
-        return _check_number(v, f, file, key, allowed, integer=False)
-    if k is int:
-        return _check_number(v, f, file, key, allowed, integer=True)
-    if k is str:
-        if not isinstance(v, str):
-            raise ConfigError(file, key, allowed, v)
-        return v
-    if k is bool:
-        if not isinstance(v, bool):
-            raise ConfigError(file, key, allowed, v)
-        return v
-    if k == NUMBER_OR_LIST3:
-        if _is_number(v):
-            return _check_number(v, f, file, key, allowed, integer=False)
-        if not isinstance(v, list) or len(v) != 3:
-            raise ConfigError(file, key, allowed, v)
-        out = []
-        for i, x in enumerate(v):
-            if not _is_number(x):
-                raise ConfigError(file, f"{key}[{i}]", allowed, x)
-            out.append(_check_number(x, f, file, f"{key}[{i}]", allowed, integer=False))
-        return out
-    if k is list:
-        if not isinstance(v, list):
-            raise ConfigError(file, key, allowed, v)
-        if f.length is not None and len(v) != f.length:
-            raise ConfigError(file, key, allowed, v)
-        out = []
-        for i, x in enumerate(v):
-            ik = f"{key}[{i}]"
-            if isinstance(f.item, Field):
-                out.append(_check_field(x, f.item, file, ik))
-            elif isinstance(f.item, dict):
-                out.append(validate(x, f.item, file, _prefix=ik))
-            elif f.min is not None or f.max is not None:
-                out.append(_check_number(x, f, file, ik, allowed, integer=False))
-            else:
-                out.append(x)
-        if f.choices is not None:
-            for i, x in enumerate(out):
-                if not _in_choices(x, f.choices):
-                    raise ConfigError(file, f"{key}[{i}]", allowed, x)
-        return out
-    if k is dict:
-        if not isinstance(v, Mapping):
-            raise ConfigError(file, key, allowed, v)
-        out = {}
-        for kk, x in v.items():
-            ik = f"{key}.{kk}"
-            if isinstance(f.item, Field):
-                out[kk] = _check_field(x, f.item, file, ik)
-            elif isinstance(f.item, dict):
-                out[kk] = validate(x, f.item, file, _prefix=ik)
-            else:
-                out[kk] = x
-        return out
-    raise TypeError(f"unknown Field kind {k!r}")  # pragma: no cover - guarded in Field()
-
-
-def _copy_default(d: Any) -> Any:
-    if isinstance(d, list):
-        return list(d)
-    if isinstance(d, dict):
-        return dict(d)
-    return d
-
-
-def _all_defaulted(schema: dict) -> bool:
-    return all(_all_defaulted(v) if isinstance(v, dict) else not v.required
-               for v in schema.values())
-
-
-def validate(data: Any, schema: dict, file: str, *, _prefix: str = "") -> dict:
-    """Check ``data`` against ``schema``; return a new dict with defaults filled in.
-
-    Raises :class:`ConfigError` for an unknown key, a missing required key, a wrong type or an
-    out-of-range value; the error names ``file``, the dotted key and what is allowed.
-    """
-    file = str(file)
-    where = _prefix or "(top level)"
-    if data is None and not _prefix:
-        raise ConfigError(file, where, "a mapping of the keys " + ", ".join(schema), _Said("an empty file"))
-    if not isinstance(data, Mapping):
-        raise ConfigError(file, where, "a mapping of the keys " + ", ".join(schema), data)
-    out: dict = {}
-    for key in data:
-        if key not in schema:
-            dotted = f"{_prefix}.{key}" if _prefix else str(key)
-            raise ConfigError(file, dotted,
-                              "not a known key; allowed here: " + ", ".join(map(str, schema)), key)
-    for key, spec in schema.items():
-        dotted = f"{_prefix}.{key}" if _prefix else key
-        if isinstance(spec, dict):
-            if key not in data:
-                if _all_defaulted(spec):
-                    out[key] = validate({}, spec, file, _prefix=dotted)
-                    continue
-                raise ConfigError(file, dotted, "required mapping of the keys " + ", ".join(spec),
-                                  None, has_value=False)
-            if data[key] is None and _all_defaulted(spec):     # "limits:" with nothing under it
-                out[key] = validate({}, spec, file, _prefix=dotted)
-                continue
-            out[key] = validate(data[key], spec, file, _prefix=dotted)
-            continue
-        if not isinstance(spec, Field):
-            raise TypeError(f"schema entry {dotted!r} must be a Field or a dict, got {spec!r}")
-        if key not in data:
-            if spec.required:
-                raise ConfigError(file, dotted, "required: " + spec.describe(), None,
-                                  has_value=False)
-            out[key] = _copy_default(spec.default)
-            continue
-        out[key] = _check_field(data[key], spec, file, dotted)
-    return out
-
-
-def load_yaml(path) -> Any:
-    """Read a YAML file (safe_load). A missing file or bad YAML raises ConfigError."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(p, "(file)", "an existing YAML file", _Said("no such file")) from None
-    except IsADirectoryError:
-        raise ConfigError(p, "(file)", "a YAML file", _Said("a directory")) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(p, "(file)", "a readable UTF-8 YAML file", _Said(str(e))) from None
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "(yaml)"
-        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
-        raise ConfigError(p, where, "valid YAML syntax", _Said(problem)) from None
-
-
-def load_config(path, schema: dict) -> dict:
-    """Read the YAML file at ``path`` and :func:`validate` it against ``schema``."""
-    return validate(load_yaml(path), schema, str(path))
-
-
 def preset_names(kind: str) -> list[str]:
     """The preset names available for ``kind`` (``configs/<kind>/*.yaml``)."""
     d = CONFIG_DIR / kind
@@ -409,38 +80,23 @@ def resolve_preset(kind: str, name_or_path) -> Path:
     return p
 
 
-def describe_schema(schema: dict, _prefix: str = "") -> list[str]:
-    """One line per key: ``dotted.key: what is allowed [default] - doc`` (for documentation)."""
-    lines: list[str] = []
-    for key, spec in schema.items():
-        dotted = f"{_prefix}.{key}" if _prefix else key
-        if isinstance(spec, dict):
-            lines.append(f"{dotted}: mapping")
-            lines.extend(describe_schema(spec, dotted))
-            continue
-        text = f"{dotted}: {spec.describe()}"
-        if not spec.required:
-            text += f" [default {spec.default!r}]"
-        if spec.doc:
-            text += f" - {spec.doc}"
-        lines.append(text)
-    return lines
-
-
-# ------------------------------------------------------------------------------------------------
-# Schemas and loaders of the core's files. Each loader returns the core object; a value the
-# schema lets through but the core object refuses (a ParameterError from its constructor, e.g. a
-# vehicle that cannot hover) is reported as a ConfigError for the error's own key.
-# ------------------------------------------------------------------------------------------------
-
 def _core_error(file, e: ValueError, default_key: str) -> ConfigError:
     """The core's :class:`ParameterError` as a ConfigError for its ``key``; any other ValueError
     (no key to name) for ``default_key``. The message text is never read for a key."""
     if isinstance(e, ParameterError):
         return ConfigError(file, e.key, e.allowed, e.got)
-    return ConfigError(file, default_key, str(e), _Said("a value the model refuses"))
+    return ConfigError(file, default_key, str(e), Said("a value the model refuses"))
 
 
+def _built(file, default_key: str, build: Callable, *args):
+    """``build(*args)`` (a core constructor), its refusal reported by :func:`_core_error`."""
+    try:
+        return build(*args)
+    except ValueError as e:
+        raise _core_error(file, e, default_key) from None
+
+
+# -- vehicle files ------------------------------------------------------------------------------
 VEHICLE_SCHEMA: dict = {
     "name": Field(str, doc="free-form vehicle name"),
     "mass_kg": Field(float, min=0.05, max=50.0, doc="take-off mass, kg"),
@@ -467,24 +123,10 @@ def load_vehicle(name_or_path):
     from companion.core.vehicle import VehicleParams
 
     path = resolve_preset("vehicles", name_or_path)
-    data = load_config(path, VEHICLE_SCHEMA)
-    try:
-        return VehicleParams.from_mapping(data)
-    except ValueError as e:
-        raise _core_error(path, e, "(vehicle)") from None
+    return _built(path, "(vehicle)", VehicleParams.from_mapping, load_config(path, VEHICLE_SCHEMA))
 
 
-def _tagged_schema(data: Any, file: str, tag: str, schemas: Mapping[str, dict]) -> dict:
-    """The schema picked by the value of ``data[tag]`` (e.g. a trajectory's ``kind``)."""
-    choice = Field(str, choices=tuple(schemas))
-    if not isinstance(data, Mapping):
-        validate(data, {tag: choice}, file)          # reports the top-level problem
-    if tag not in data:
-        raise ConfigError(file, tag, "required: " + choice.describe(), None, has_value=False)
-    _check_field(data[tag], choice, file, tag)
-    return schemas[data[tag]]
-
-
+# -- trajectory files ---------------------------------------------------------------------------
 _TRAJ_COMMON: dict = {
     "frame": Field(str, choices=("ned", "paper"), default="ned",
                    doc="frame of the position parameters: NED, or the paper's z-up (x, -y, -z)"),
@@ -526,18 +168,14 @@ def load_trajectory_spec(name_or_path) -> dict:
     """The checked mapping of a trajectory file (``kind`` selects the schema)."""
     path = resolve_preset("trajectories", name_or_path)
     data = load_yaml(path)
-    schema = _tagged_schema(data, str(path), "kind", TRAJECTORY_SCHEMAS)
-    return validate(data, schema, str(path))
+    return validate(data, tagged_schema(data, str(path), "kind", TRAJECTORY_SCHEMAS), str(path))
 
 
 def build_trajectory(spec: Mapping, file="(trajectory)"):
     """``companion.core.trajectories.build(spec)``, its refusals reported as ConfigError."""
     from companion.core import trajectories
 
-    try:
-        return trajectories.build(spec)
-    except ValueError as e:
-        raise _core_error(file, e, "(trajectory)") from None
+    return _built(file, "(trajectory)", trajectories.build, spec)
 
 
 def load_trajectory(name_or_path):
@@ -546,55 +184,38 @@ def load_trajectory(name_or_path):
     return build_trajectory(load_trajectory_spec(path), path)
 
 
+# -- controller sections of a gain file ---------------------------------------------------------
 def _field_from_spec_entry(e: Mapping, required: bool, channels: int) -> Field:
-    """A Field for one entry of ``companion.core.controllers.SPEC_KEYS``.
-
-    Open bounds ("> 0", "< 2") are not checked here: ``controllers.check_spec`` runs after the
-    schema and refuses them with its exact wording, reported for the same key.
-    """
+    """A Field for one entry of ``companion.core.controllers.SPEC_KEYS`` (same bounds, open or
+    closed; ``controllers.check_spec`` runs after it for what depends on the step)."""
     default = REQUIRED if required else e.get("default", REQUIRED)
-    doc = e.get("meaning", "")
-    kind = e["kind"]
-    hi_inf = math.inf if e.get("allow_inf") else None
-    lo = e.get("min")
+    doc, kind = e.get("meaning", ""), e["kind"]
     hi = e.get("max")
-    hi = hi_inf if hi is None or hi == math.inf else hi
-    # an open bound is left to check_spec, whose message states it exactly ("in (0, 2)")
-    if e.get("min_open"):
-        lo = None
-    if e.get("max_open") and hi is not None and hi != math.inf:
-        hi = None
+    bounds = dict(min=e.get("min"), max=None if hi == math.inf and not e.get("allow_inf") else hi,
+                  min_open=e.get("min_open", False), max_open=e.get("max_open", False))
     if kind == "choice":
         return Field(str, choices=tuple(e["choices"]), default=default, doc=doc)
     if kind == "bool":
         return Field(bool, default=default, doc=doc)
-    if kind == "number":
-        return Field(float, min=lo, max=hi, default=default, doc=doc)
-    if kind == "integer":
-        return Field(int, min=lo, max=hi, default=default, doc=doc)
-    if kind == "per_axis":
-        if channels == 3:
-            return Field(NUMBER_OR_LIST3, min=lo, max=hi, default=default, doc=doc)
-        return Field(float, min=lo, max=hi, default=default, doc=doc)
     if kind == "band":
-        return Field(list, length=2, item=Field(float, min=lo), default=default, doc=doc)
-    raise TypeError(f"controllers.SPEC_KEYS: unknown kind {kind!r}")
+        item = Field(float, min=bounds["min"], min_open=bounds["min_open"])
+        return Field(list, length=2, item=item, default=default, doc=doc)
+    ftype = {"number": float, "integer": int, "per_axis": NUMBER_OR_LIST3 if channels == 3 else float}
+    if kind not in ftype:
+        raise TypeError(f"controllers.SPEC_KEYS: unknown kind {kind!r}")
+    return Field(ftype[kind], **bounds, default=default, doc=doc)
 
 
 def controller_schemas(channels: int = 3) -> dict[str, dict]:
     """Schema per controller ``type`` for a gain-file section, built from ``SPEC_KEYS``."""
     from companion.core.controllers import SPEC_KEYS
 
-    out: dict[str, dict] = {}
-    for ctype, keys in SPEC_KEYS.items():
-        schema: dict = {}
-        for k, e in keys["required"].items():
-            schema[k] = _field_from_spec_entry(e, True, channels)
-        for k, e in keys["optional"].items():
-            schema[k] = _field_from_spec_entry(e, False, channels)
-        schema["type"] = Field(str, choices=(ctype,), doc="the control law")
-        out[ctype] = schema
-    return out
+    return {ctype: {**{k: _field_from_spec_entry(e, True, channels)
+                       for k, e in keys["required"].items()},
+                    **{k: _field_from_spec_entry(e, False, channels)
+                       for k, e in keys["optional"].items()},
+                    "type": Field(str, choices=(ctype,), doc="the control law")}
+            for ctype, keys in SPEC_KEYS.items()}
 
 
 def validate_controller(data: Any, file: str, section: str, *, step_s: float,
@@ -607,23 +228,16 @@ def validate_controller(data: Any, file: str, section: str, *, step_s: float,
     """
     from companion.core import controllers
 
-    schemas = controller_schemas(channels)
-    if not isinstance(data, Mapping):
-        raise ConfigError(file, section, "a mapping with a controller 'type' (one of "
-                          + ", ".join(schemas) + ")", data)
-    if "type" not in data:
-        raise ConfigError(file, f"{section}.type", "required: one of "
-                          + ", ".join(repr(t) for t in schemas), None, has_value=False)
-    choice = Field(str, choices=tuple(schemas))
-    _check_field(data["type"], choice, file, f"{section}.type")
-    spec = validate(data, schemas[data["type"]], file, _prefix=section)
+    schema = tagged_schema(data, file, "type", controller_schemas(channels), prefix=section)
+    spec = validate(data, schema, file, _prefix=section)
     try:
         controllers.check_spec(spec, step_s, channels)
-    except controllers.SpecError as e:
+    except ParameterError as e:
         raise ConfigError(file, f"{section}.{e.key}", e.allowed, e.got) from None
     return spec
 
 
+# -- disturbance files --------------------------------------------------------------------------
 _WINDOW = {
     "t_start_s": Field(float, min=0.0, max=86400.0, default=0.0, doc="start, s"),
     "t_end_s": Field(float, min=0.0, max=86400.0, default=None,
@@ -667,27 +281,19 @@ DISTURBANCE_SECTIONS: dict = {
 }
 DISTURBANCE_SCHEMA: dict = {
     "notes": Field(str, default=None, doc="free text"),
-    **{name: Field(dict, default=None, doc="section (absent or null: off)")
-       for name in DISTURBANCE_SECTIONS},
+    **{name: Field(dict, schema=schema, default=None, doc="section (absent or null: off)")
+       for name, schema in DISTURBANCE_SECTIONS.items()},
 }
 
 
 def load_disturbance_spec(name_or_path) -> dict:
     """The checked mapping of a disturbance file; absent sections come back as None (off)."""
+    from companion.core import disturbance
+
     path = resolve_preset("disturbances", name_or_path)
     data = load_yaml(path)
-    if data is None:
-        data = {}                       # an empty disturbance file: no disturbance at all
-    top = validate(data, DISTURBANCE_SCHEMA, str(path))
-    for name, schema in DISTURBANCE_SECTIONS.items():
-        if top[name] is not None:
-            top[name] = validate(top[name], schema, str(path), _prefix=name)
-    try:                                # cross-key checks (t_end_s > t_start_s, lo <= hi)
-        from companion.core import disturbance
-
-        disturbance.build(top, 0)
-    except ValueError as e:
-        raise _core_error(path, e, "(disturbance)") from None
+    top = validate({} if data is None else data, DISTURBANCE_SCHEMA, str(path))  # empty: none
+    _built(path, "(disturbance)", disturbance.build, top, 0)  # cross-key: t_end_s > t_start_s ...
     return top
 
 
@@ -696,11 +302,7 @@ def load_disturbance(name_or_path, seed: int = 0):
     from companion.core import disturbance
 
     path = resolve_preset("disturbances", name_or_path)
-    spec = load_disturbance_spec(path)
-    try:
-        return disturbance.build(spec, seed)
-    except ValueError as e:
-        raise _core_error(path, e, "(disturbance)") from None
+    return _built(path, "(disturbance)", disturbance.build, load_disturbance_spec(path), seed)
 
 
 def disturbance_window(spec: Mapping | None) -> tuple[float, float] | None:
@@ -731,17 +333,18 @@ GAINS_SCHEMA: dict = {
     "position": Field(dict, doc="controller of x, y, z (NED): error m -> wanted acceleration m/s^2"),
     "attitude": Field(dict, doc="controller of roll, pitch, yaw (FRD): error rad -> rad/s^2"),
     LOOP_SECTION: {
-        "tilt_max_deg": Field(float, min=0.0, max=90.0, default=45.0,
-                              doc="largest tilt the position loop asks for, degrees, in (0, 90) "
+        "tilt_max_deg": Field(float, min=0.0, max=90.0, min_open=True, max_open=True, default=45.0,
+                              doc="largest tilt the position loop asks for, degrees "
                                   "(PX4 MPC_TILTMAX_AIR)"),
-        "thrust_min_norm": Field(float, min=0.0, max=1.0, default=0.12,
-                                 doc="least collective thrust, fraction of the maximum, < 1 "
+        "thrust_min_norm": Field(float, min=0.0, max=1.0, max_open=True, default=0.12,
+                                 doc="least collective thrust, fraction of the maximum "
                                      "(MPC_THR_MIN)"),
-        "thrust_max_norm": Field(float, min=0.0, max=1.0, default=1.0,
+        "thrust_max_norm": Field(float, min=0.0, max=1.0, min_open=True, default=1.0,
                                  doc="largest collective thrust, fraction of the maximum, "
                                      "> thrust_min_norm and above hover (MPC_THR_MAX)"),
-        "rate_max_deg_s": Field(NUMBER_OR_LIST3, min=0.0, max=3600.0, default=[220.0, 220.0, 200.0],
-                                doc="body-rate limits, deg/s, > 0 (MC_ROLLRATE_MAX ...)"),
+        "rate_max_deg_s": Field(NUMBER_OR_LIST3, min=0.0, max=3600.0, min_open=True,
+                                default=[220.0, 220.0, 200.0],
+                                doc="body-rate limits, deg/s (MC_ROLLRATE_MAX ...)"),
         "feedforward": Field(bool, default=True,
                              doc="feed the reference acceleration (position loop) and the "
                                  "reference attitude's body rate (attitude loop) forward"),
@@ -749,9 +352,9 @@ GAINS_SCHEMA: dict = {
                                    doc="the tilt the collective thrust is projected with: the "
                                        "wanted attitude's, or the current one (slow attitude "
                                        "loops)"),
-        "yaw_weight": Field(float, min=0.0, max=1.0, default=1.0,
-                            doc="heading share of the attitude error, in (0, 1], roll/pitch "
-                                "first (PX4 MC_YAW_WEIGHT)"),
+        "yaw_weight": Field(float, min=0.0, max=1.0, min_open=True, default=1.0,
+                            doc="heading share of the attitude error, roll/pitch first "
+                                "(PX4 MC_YAW_WEIGHT)"),
     },
     "rates": {
         "rate_pos_hz": Field(float, min=1.0, max=1000.0, default=RATE_DEFAULTS["rate_pos_hz"],
@@ -788,22 +391,11 @@ def validate_gains(data: Any, file: str, *, rate_pos_hz: float | None = None,
     check_rates(pos_hz, att_hz, None, file)
     top["position"] = validate_controller(top["position"], file, "position", step_s=1.0 / pos_hz)
     top["attitude"] = validate_controller(top["attitude"], file, "attitude", step_s=1.0 / att_hz)
-    loop, sec = top[LOOP_SECTION], LOOP_SECTION
-    if not 0.0 < loop["tilt_max_deg"] < 90.0:
-        raise ConfigError(file, f"{sec}.tilt_max_deg", "a number in (0, 90)", loop["tilt_max_deg"])
-    if loop["thrust_min_norm"] >= 1.0:
-        raise ConfigError(file, f"{sec}.thrust_min_norm", "a number in [0, 1)",
-                          loop["thrust_min_norm"])
+    loop = top[LOOP_SECTION]
     if not loop["thrust_max_norm"] > loop["thrust_min_norm"]:
-        raise ConfigError(file, f"{sec}.thrust_max_norm",
+        raise ConfigError(file, f"{LOOP_SECTION}.thrust_max_norm",
                           f"a number in (thrust_min_norm = {loop['thrust_min_norm']:g}, 1]",
                           loop["thrust_max_norm"])
-    rm = loop["rate_max_deg_s"]
-    if any(r <= 0.0 for r in (rm if isinstance(rm, list) else [rm])):
-        raise ConfigError(file, f"{sec}.rate_max_deg_s", "a number or a list of 3 numbers, "
-                          "each in (0, 3600]", rm)
-    if not loop["yaw_weight"] > 0.0:
-        raise ConfigError(file, f"{sec}.yaw_weight", "a number in (0, 1]", loop["yaw_weight"])
     return top
 
 
@@ -822,7 +414,4 @@ def check_loop_for_vehicle(gains: Mapping, vehicle, file) -> None:
     thrust), as ``simulate.LoopSettings`` checks them."""
     from companion.core import simulate
 
-    try:
-        simulate.LoopSettings.from_mapping(gains[LOOP_SECTION], vehicle)
-    except ValueError as e:
-        raise _core_error(file, e, LOOP_SECTION) from None
+    _built(file, LOOP_SECTION, simulate.LoopSettings.from_mapping, gains[LOOP_SECTION], vehicle)
