@@ -59,16 +59,23 @@ class ConfigError(Exception):
 
     def __str__(self) -> str:
         got = _show(self.got) if self.has_value else "nothing (the key is missing)"
-        return f"{self.file}: {self.key}: {self.allowed}, got {got}"
+        return f"{self.file}: {_printable(self.key)}: {self.allowed}, got {got}"
 
 
 class Said(str):
     """A description of what was found (printed as is, not quoted like a string value)."""
 
 
+def _printable(text: Any) -> str:
+    """``text`` as is, or quoted with escapes when it holds a newline or another control
+    character (a key read from a file), so that a message stays one line."""
+    text = str(text)
+    return text if text.isprintable() else repr(text)
+
+
 def _show(value: Any) -> str:
     if isinstance(value, Said):
-        return str(value)
+        return _printable(value)
     if isinstance(value, str):
         return repr(value)
     if isinstance(value, Mapping):
@@ -178,7 +185,10 @@ def _check_number(v: Any, f: Field, file: str, key: str, allowed: str, integer: 
     if integer:
         ok = isinstance(v, int) and not isinstance(v, bool)
     else:
-        ok = _is_number(v) and not math.isnan(v)
+        try:
+            ok = _is_number(v) and not math.isnan(v)
+        except OverflowError:                                   # an integer beyond any float
+            ok = False
         if ok:
             v = float(v)
             # infinity only where a bound says so: max=math.inf allows .inf, min=-math.inf -.inf
