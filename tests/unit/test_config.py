@@ -453,3 +453,13 @@ def test_every_core_refusal_a_loader_reports_carries_the_key_the_file_spells(tmp
             loader(_write(tmp_path, "f.yaml", text))
         # THEN the key comes from the core's ParameterError, as the file spells it
         assert info.value.key == key, str(info.value)
+
+
+def test_an_integer_beyond_any_float_is_refused_not_a_crash():
+    # GIVEN 10**400 (YAML reads it as an int) where a number is wanted  THEN a ConfigError
+    assert _error({**GOOD, "mass_kg": 10 ** 400}).key == "mass_kg"
+
+
+def test_a_key_with_a_newline_is_shown_escaped_so_the_message_stays_one_line():
+    e = _error({**GOOD, "a\nb": 1})
+    assert "\n" not in str(e) and "'a\\nb'" in str(e)
