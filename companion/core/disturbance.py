@@ -102,8 +102,10 @@ class ControlNoise:
 
     def __init__(self, seed: int, t_start_s: float, t_end_s: float, sigma_pos, sigma_att):
         self.seed = _check_seed(seed)
-        if not (0.0 <= t_start_s < t_end_s):
-            raise ParameterError("t_end_s", f"a number > t_start_s ({t_start_s}) >= 0", t_end_s)
+        if not 0.0 <= t_start_s:
+            raise ParameterError("t_start_s", "a number >= 0", t_start_s)
+        if not t_start_s < t_end_s:
+            raise ParameterError("t_end_s", f"a number > t_start_s ({t_start_s})", t_end_s)
         self.t_start_s = float(t_start_s)
         self.t_end_s = float(t_end_s)
         self.sigma_pos = np.broadcast_to(np.asarray(sigma_pos, dtype=float), (3,)).copy()
@@ -186,7 +188,7 @@ class ConstantWind:
 
     def __init__(self, force_n, t_start_s: float = 0.0, t_end_s: float | None = None, seed: int = 0):
         self.seed = _check_seed(seed)
-        f = np.asarray(force_n, dtype=float)
+        f = _array("force_n", force_n, "a list of 3 finite numbers")
         if f.shape != (3,) or not np.isfinite(f).all():
             raise ParameterError("force_n", "a list of 3 finite numbers", force_n)
         self.force_n = f
@@ -369,7 +371,7 @@ def build(spec: Mapping[str, Any] | None, seed: int) -> Disturbance:
 def _make(name: str, sec: Mapping[str, Any], seed: int):
     win = dict(t_start_s=sec.get("t_start_s", 0.0), t_end_s=sec.get("t_end_s"))
     if name == "control_noise":
-        return ControlNoise(seed, float(sec["t_start_s"]), float(sec["t_end_s"]),
+        return ControlNoise(seed, _float("t_start_s", sec["t_start_s"]), _float("t_end_s", sec["t_end_s"]),
                             _num_or3("sigma_pos_m_s2", sec["sigma_pos_m_s2"]),
                             _num_or3("sigma_att_rad_s2", sec["sigma_att_rad_s2"]))
     if name == "square_wind":
@@ -377,12 +379,29 @@ def _make(name: str, sec: Mapping[str, Any], seed: int):
     if name == "constant_wind":
         return ConstantWind(sec["force_n"], seed=seed, **win)
     if name == "gusts":
-        return Gusts(seed, sec["amplitude_n"], sec["duration_s"], float(sec["mean_interval_s"]),
-                     float(sec.get("vertical_fraction", 0.0)), **win)
-    return Turbulence(seed, _num_or3("sigma_n", sec["sigma_n"]), float(sec["tau_s"]), **win)
+        return Gusts(seed, sec["amplitude_n"], sec["duration_s"],
+                     _float("mean_interval_s", sec["mean_interval_s"]),
+                     _float("vertical_fraction", sec.get("vertical_fraction", 0.0)), **win)
+    return Turbulence(seed, _num_or3("sigma_n", sec["sigma_n"]), _float("tau_s", sec["tau_s"]), **win)
 
 
 # -- argument checks -----------------------------------------------------------------------------
+def _float(name: str, v) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise ParameterError(name, "a number", v)
+    return float(v)
+
+
+def _array(name: str, v, allowed: str) -> np.ndarray:
+    """``v`` as a float array, or ParameterError(name, allowed, v) when it is not numbers."""
+    if isinstance(v, bool):
+        raise ParameterError(name, allowed, v)
+    try:
+        return np.asarray(v, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise ParameterError(name, allowed, v) from None
+
+
 def _range(name: str, v, strictly_positive: bool) -> tuple[float, float]:
     try:
         lo, hi = (float(x) for x in v)
@@ -406,15 +425,17 @@ def _window(t_start_s, t_end_s) -> tuple[float, float | None]:
 
 
 def _unit(name: str, v) -> tuple[float, float, float]:
-    a = np.asarray(v, dtype=float)
+    allowed = "a list of 3 numbers, not all 0"
+    a = _array(name, v, allowed)
     n = float(np.linalg.norm(a)) if a.shape == (3,) else 0.0
     if a.shape != (3,) or not math.isfinite(n) or n == 0.0:
-        raise ParameterError(name, "a list of 3 numbers, not all 0", v)
+        raise ParameterError(name, allowed, v)
     return float(a[0] / n), float(a[1] / n), float(a[2] / n)
 
 
 def _num_or3(name: str, v):
-    a = np.asarray(v, dtype=float) if not isinstance(v, bool) else np.array(np.nan)
+    allowed = "a number or a list of 3 numbers, each >= 0"
+    a = _array(name, v, allowed)
     if a.shape not in ((), (3,)) or not np.isfinite(a).all() or (a < 0).any():
-        raise ParameterError(name, "a number or a list of 3 numbers, each >= 0", v)
+        raise ParameterError(name, allowed, v)
     return a

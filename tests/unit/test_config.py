@@ -463,3 +463,57 @@ def test_an_integer_beyond_any_float_is_refused_not_a_crash():
 def test_a_key_with_a_newline_is_shown_escaped_so_the_message_stays_one_line():
     e = _error({**GOOD, "a\nb": 1})
     assert "\n" not in str(e) and "'a\\nb'" in str(e)
+
+
+def _core_builders():
+    """(what, build(mapping), the shipped mapping, {dotted key: how to put a value there})."""
+    import yaml
+
+    from companion.core import controllers, disturbance, simulate, trajectories, vehicle
+
+    def shipped(rel):
+        return yaml.safe_load((CONFIG_DIR / rel).read_text(encoding="utf-8"))
+
+    def put(section, key):
+        return lambda base, bad: {**base, section: {**base[section], key: bad}}
+
+    out = [("vehicle", vehicle.VehicleParams.from_mapping, shipped("vehicles/z410.yaml"),
+            {k: None for k in config.VEHICLE_SCHEMA if k != "notes"})]
+    for kind in config.TRAJECTORY_SCHEMAS:
+        out.append((f"trajectory {kind}", trajectories.build, shipped(f"trajectories/{kind}.yaml"),
+                    {k: None for k in config.TRAJECTORY_SCHEMAS[kind]}))
+    dist = {**shipped("disturbances/paper.yaml"), **shipped("disturbances/gusts.yaml"),
+            **shipped("disturbances/square-wind.yaml"), **shipped("disturbances/constant-wind.yaml"),
+            "turbulence": {"sigma_n": 1.0, "tau_s": 1.0}}
+    out.append(("disturbance", lambda d: disturbance.build(d, 0), dist,
+                {f"{s}.{k}": put(s, k) for s, keys in config.DISTURBANCE_SECTIONS.items()
+                 for k in keys}))
+    veh = config.load_vehicle("z410")
+    out.append(("loop", lambda d: simulate.LoopSettings.from_mapping(d["loop"], veh),
+                {"loop": {}}, {f"loop.{k}": put("loop", k) for k in simulate.LOOP_KEYS}))
+    gains = config.load_gains("fopid-splane")["position"]
+    out.append(("controller", lambda d: controllers.build(d, 0.01, 3), gains,
+                {k: None for k in controllers.SPEC_KEYS["fopid-splane"]["optional"]}
+                | {k: None for k in controllers.SPEC_KEYS["fopid-splane"]["required"]}))
+    return out
+
+
+@pytest.mark.parametrize("what, build, base, keys", _core_builders(),
+                         ids=[b[0] for b in _core_builders()])
+def test_the_core_names_each_bad_value_by_the_key_its_file_spells(what, build, base, keys):
+    # GIVEN a shipped mapping and, for each key its schema has, values of the wrong kind or range
+    # given to the core directly (no schema in front)
+    from companion.core.errors import ParameterError
+
+    for key, put in keys.items():
+        refused = False
+        for bad in ("x", -1e9, [1], True):
+            data = put(base, bad) if put else {**base, key: bad}
+            try:
+                build(data)
+            except ParameterError as e:
+                # THEN a refusal is a ParameterError whose key is the file's (dotted) key
+                assert e.key == key, f"{what}: {key} = {bad!r} reported as {e.key!r}"
+                refused = True
+        # AND every key refuses at least one of them (nothing slips past as another exception)
+        assert refused, f"{what}: {key} accepted 'x', -1e9, [1] and true"
