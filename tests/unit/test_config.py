@@ -409,3 +409,111 @@ def test_a_wheel_carries_every_preset_folder_as_data_files():
         dest = "share/companion/" + f.parent.relative_to(root).as_posix()
         assert any(fnmatch.fnmatch(rel, pat) for pat in data.get(dest, [])), \
             f"{rel}: not in [tool.setuptools.data-files] {dest!r}"
+
+
+# ------------------------------------------------------------------------------------------------
+# The core's errors are structured: the key reported is the error's key, never read from its text
+# ------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("text", ["mass_kg: a number in [0, 1], got 3", "", "no colon at all",
+                                  "rotor_min_rad_s / g: reworded, got 7"])
+def test_a_reworded_core_message_cannot_change_the_key_reported(tmp_path, monkeypatch, text):
+    # GIVEN the vehicle model refusing a good file with a ParameterError for thrust_coeff whose
+    # message text says anything at all (a reworded message, or one naming another key)
+    from companion.core import errors, vehicle
+
+    class Reworded(errors.ParameterError):
+        def __str__(self) -> str:
+            return text
+
+    def refuse(cls, d):
+        raise Reworded("thrust_coeff", "whatever the core now says", 1.2e-5)
+
+    monkeypatch.setattr(vehicle.VehicleParams, "from_mapping", classmethod(refuse))
+    path = _write(tmp_path, "v.yaml", _vehicle_yaml())
+    # WHEN loaded  THEN the ConfigError names the error's key, allowed and got, whatever its text
+    with pytest.raises(ConfigError) as info:
+        config.load_vehicle(path)
+    assert (info.value.key, info.value.allowed, info.value.got) == (
+        "thrust_coeff", "whatever the core now says", 1.2e-5)
+    assert str(info.value) == f"{path}: thrust_coeff: whatever the core now says, got 1.2e-05"
+
+
+def test_every_core_refusal_a_loader_reports_carries_the_key_the_file_spells(tmp_path):
+    # GIVEN values each schema lets through but the core refuses (cross-key checks)
+    cases = [
+        (config.load_vehicle, _vehicle_yaml(rotor_min_rad_s=950.0), "rotor_max_rad_s"),
+        (config.load_trajectory, "kind: circle\nduration_s: 5\ncenter_m: [0, 0, -3]\n"
+                                 "radius_m: 2\nomega_rad_s: 0\n", "omega_rad_s"),
+        (config.load_disturbance, "gusts:\n  amplitude_n: [3, 1]\n  duration_s: [1, 2]\n"
+                                  "  mean_interval_s: 4\n", "gusts.amplitude_n"),
+    ]
+    for loader, text, key in cases:
+        with pytest.raises(ConfigError) as info:
+            loader(_write(tmp_path, "f.yaml", text))
+        # THEN the key comes from the core's ParameterError, as the file spells it
+        assert info.value.key == key, str(info.value)
+
+
+def test_an_integer_beyond_any_float_is_refused_not_a_crash():
+    # GIVEN 10**400 (YAML reads it as an int) where a number is wanted  THEN a ConfigError
+    assert _error({**GOOD, "mass_kg": 10 ** 400}).key == "mass_kg"
+
+
+def test_a_key_with_a_newline_is_shown_escaped_so_the_message_stays_one_line():
+    e = _error({**GOOD, "a\nb": 1})
+    assert "\n" not in str(e) and "'a\\nb'" in str(e)
+
+
+def _core_builders():
+    """(what, build(mapping), the shipped mapping, {dotted key: how to put a value there})."""
+    import yaml
+
+    from companion.core import controllers, disturbance, simulate, trajectories, vehicle
+
+    def shipped(rel):
+        return yaml.safe_load((CONFIG_DIR / rel).read_text(encoding="utf-8"))
+
+    def put(section, key):
+        return lambda base, bad: {**base, section: {**base[section], key: bad}}
+
+    out = [("vehicle", vehicle.VehicleParams.from_mapping, shipped("vehicles/z410.yaml"),
+            {k: None for k in config.VEHICLE_SCHEMA if k != "notes"})]
+    for kind in config.TRAJECTORY_SCHEMAS:
+        out.append((f"trajectory {kind}", trajectories.build, shipped(f"trajectories/{kind}.yaml"),
+                    {k: None for k in config.TRAJECTORY_SCHEMAS[kind]}))
+    dist = {**shipped("disturbances/paper.yaml"), **shipped("disturbances/gusts.yaml"),
+            **shipped("disturbances/square-wind.yaml"), **shipped("disturbances/constant-wind.yaml"),
+            "turbulence": {"sigma_n": 1.0, "tau_s": 1.0}}
+    out.append(("disturbance", lambda d: disturbance.build(d, 0), dist,
+                {f"{s}.{k}": put(s, k) for s, keys in config.DISTURBANCE_SECTIONS.items()
+                 for k in keys}))
+    veh = config.load_vehicle("z410")
+    out.append(("loop", lambda d: simulate.LoopSettings.from_mapping(d["loop"], veh),
+                {"loop": {}}, {f"loop.{k}": put("loop", k) for k in simulate.LOOP_KEYS}))
+    gains = config.load_gains("fopid-splane")["position"]
+    out.append(("controller", lambda d: controllers.build(d, 0.01, 3), gains,
+                {k: None for k in controllers.SPEC_KEYS["fopid-splane"]["optional"]}
+                | {k: None for k in controllers.SPEC_KEYS["fopid-splane"]["required"]}))
+    return out
+
+
+@pytest.mark.parametrize("what, build, base, keys", _core_builders(),
+                         ids=[b[0] for b in _core_builders()])
+def test_the_core_names_each_bad_value_by_the_key_its_file_spells(what, build, base, keys):
+    # GIVEN a shipped mapping and, for each key its schema has, values of the wrong kind or range
+    # given to the core directly (no schema in front)
+    from companion.core.errors import ParameterError
+
+    for key, put in keys.items():
+        refused = False
+        for bad in ("x", -1e9, [1], True):
+            data = put(base, bad) if put else {**base, key: bad}
+            try:
+                build(data)
+            except ParameterError as e:
+                # THEN a refusal is a ParameterError whose key is the file's (dotted) key
+                assert e.key == key, f"{what}: {key} = {bad!r} reported as {e.key!r}"
+                refused = True
+        # AND every key refuses at least one of them (nothing slips past as another exception)
+        assert refused, f"{what}: {key} accepted 'x', -1e9, [1] and true"
