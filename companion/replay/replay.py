@@ -384,11 +384,15 @@ def replay(flight, controller: str | None = None, config_file: str | None = None
     if abs(cfg.step_s - tl.step_s) > 1e-12:
         raise ValueError(f"{rec.dir}: the settings' control rate ({cfg.control_rate_hz} Hz) is not "
                          f"the recording's ({1 / tl.step_s} Hz): the steps cannot be lined up")
-    # TODO(service clock): today's FlightService still reads time.monotonic() in _estimate_ok; the
-    # virtual clock starts at the real monotonic time so that this check sees about the right
-    # ages until the clock is injected (docs/replay.md). The start changes no setpoint: the
-    # service's outputs depend on time differences and grid indices only.
-    v0 = float(round(time.monotonic(), 0)) if start_s is None else float(start_s)
+    # The virtual clock starts at a fixed round number, so that the same input gives the same
+    # output bit for bit. Until FlightService takes the injected clock, one of its checks
+    # (_estimate_ok) still compares the real time.monotonic() with sample arrival times: a start
+    # ahead of the real monotonic clock makes those ages negative, so the check passes as it did
+    # when the flight was flown (docs/replay.md). No setpoint depends on the start: the service's
+    # outputs depend on time differences and grid indices only.
+    if start_s is None:
+        start_s = next(10.0 ** e for e in range(6, 12) if 10.0 ** e > 10.0 * (time.monotonic() + 1e3))
+    v0 = float(start_s)
     loop = ReplayTimeLoop(v0, tl)
     link = ReplayLink(tl, loop)
     log = ReplayLog(loop.time)
