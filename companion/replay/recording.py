@@ -381,7 +381,28 @@ def _transition_anchor(tl: Timeline, rec: Recording, out: dict) -> None:
     last2 = int(np.nonzero(ph == 2)[0][-1])
     first3 = int(np.nonzero(ph == 3)[0][0])
     lo, hi = float(tl.row_tau[last2]) + 1e-6, float(tl.row_tau[first3]) - 1e-6
-    t = min(max(ev[0] - 1e-6, lo), hi)
+    # the transition starts from the position and yaw the service had then: the first TRANSITION
+    # row's reference is still (to ~1e-7) that position and yaw, which picks the two samples
+    p_ref = np.array([c[f"p_ref_{a}_m"][first3] for a in "xyz"])
+    yaw_ref = float(c["yaw_ref_rad"][first3])
+    for name, value in (("LOCAL_POSITION_NED",
+                         lambda f: float(np.linalg.norm(np.array([f["x"], f["y"], f["z"]]) - p_ref))),
+                        ("ATTITUDE_QUATERNION",
+                         lambda f: abs(_yaw([f[k] for k in ("q1", "q2", "q3", "q4")]) - yaw_ref))):
+        st = tl.streams.get(name, [])
+        near = [i for i, x in enumerate(st) if abs(x.at - ev[0]) < 0.1]
+        if not near:
+            continue
+        near.sort(key=lambda i: value(st[i].msg.fields))
+        if len(near) > 1:
+            best, second = value(st[near[0]].msg.fields), value(st[near[1]].msg.fields)
+            if not (second > 10.0 * best and second - best > 1e-6):
+                continue            # samples too alike to tell (a vehicle at rest): no constraint
+        i = near[0]
+        lo = max(lo, st[i].at + 1e-7)
+        if i + 1 < len(st):
+            hi = min(hi, st[i + 1].at - 1e-7)
+    t = min(max(ev[0] - 1e-6, lo), hi) if hi > lo else 0.5 * (lo + hi)
     hbs = tl.streams.get("HEARTBEAT", [])
     h = None
     for x in hbs:

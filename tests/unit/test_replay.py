@@ -22,7 +22,7 @@ from companion.replay.tlog import read_tlog
 
 REPO = Path(__file__).resolve().parents[2]
 FLIGHTS = REPO / "tests" / "data" / "flights"
-ALL = ("spiral", "failsafe-silence", "ardupilot-spiral", "px4-sih-spiral-attitude")
+ALL = ("spiral", "failsafe-silence", "ardupilot-spiral", "px4-sih-spiral-attitude", "spiral-rates")
 JSON_KEYS = {"log", "setpoints", "max_quat_angle_rad", "max_thrust_diff", "max_rate_diff_rad_s",
              "first_divergence_s", "failsafes", "config"}
 
@@ -67,6 +67,17 @@ def test_replay_reproduces_every_committed_flights_setpoints(name):
     recorded = [e for e in (json.loads(x) for x in (FLIGHTS / name / "events.jsonl").read_text().splitlines())
                 if e.get("event") == "failsafe"]
     assert [f["failsafe"] for f in run.failsafes] == [e["failsafe"] for e in recorded]
+
+
+def test_a_body_rate_flight_replays_its_rates():
+    # GIVEN a flight with --inner-loop companion (body rates + thrust)
+    c = _compare(_replayed("spiral-rates"))
+    # THEN the rates are compared, and come out again
+    assert c.max_rate_diff_rad_s is not None and c.max_rate_diff_rad_s <= 1e-6
+    sent_rates = np.isfinite(c.rates_rec).all(axis=1)
+    assert sent_rates.sum() > 1000 and np.abs(c.rates_rec[sent_rates]).max() > 0.05
+    # (the failsafe's level setpoints at the end are attitude setpoints: no rates)
+    assert np.array_equal(sent_rates, np.isfinite(c.rates_rep).all(axis=1))
 
 
 def test_the_failsafe_flight_replays_its_stale_telemetry_failsafe():
