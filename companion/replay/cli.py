@@ -16,13 +16,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import sys
 
 EXIT_BAD_INPUT = 2
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from companion.cli import _positive      # the command line's own check of a positive number
+
     p = argparse.ArgumentParser(
         prog="companion replay",
         description="Replay a recorded flight (a flight-log folder of companion fly, or its "
@@ -53,16 +54,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--window", type=_positive, default=1.0, metavar="S",
                    help="--into-plant: length of the re-anchored divergence windows [%(default)s s]")
     return p
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"a positive number, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"a positive number, got {text!r}")
-    return v
 
 
 def _fmt(x, unit: str = "", digits: int = 3) -> str:

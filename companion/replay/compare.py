@@ -52,28 +52,23 @@ class Comparison:
     first_divergence_index: int | None
     thresholds: Thresholds
 
-    @staticmethod
-    def _max(a) -> float | None:
-        a = a[np.isfinite(a)]
-        return float(a.max()) if a.size else None
+    max_quat_angle_rad = property(lambda self: _largest(self.angle_rad))
+    rms_quat_angle_rad = property(lambda self: _rms(self.angle_rad))
+    max_thrust_diff = property(lambda self: _largest(self.thrust_diff))
+    rms_thrust_diff = property(lambda self: _rms(self.thrust_diff))
+    max_rate_diff_rad_s = property(lambda self: _largest(self.rate_diff_rad_s))   # None: no rates
+    rms_rate_diff_rad_s = property(lambda self: _rms(self.rate_diff_rad_s))
 
-    @staticmethod
-    def _rms(a) -> float | None:
-        a = a[np.isfinite(a)]
-        return float(math.sqrt(float(np.mean(a * a)))) if a.size else None
 
-    @property
-    def max_quat_angle_rad(self): return self._max(self.angle_rad)
-    @property
-    def rms_quat_angle_rad(self): return self._rms(self.angle_rad)
-    @property
-    def max_thrust_diff(self): return self._max(self.thrust_diff)
-    @property
-    def rms_thrust_diff(self): return self._rms(self.thrust_diff)
-    @property
-    def max_rate_diff_rad_s(self): return self._max(self.rate_diff_rad_s)
-    @property
-    def rms_rate_diff_rad_s(self): return self._rms(self.rate_diff_rad_s)
+def _largest(a) -> float | None:
+    a = a[np.isfinite(a)]
+    return float(a.max()) if a.size else None
+
+
+def _rms(a) -> float | None:
+    a = np.asarray(a, float)
+    a = a[np.isfinite(a)]
+    return float(math.sqrt(float(np.mean(a * a)))) if a.size else None
 
 
 def _arrays(stream: list[tuple[float, dict]]):

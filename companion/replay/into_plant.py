@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.replay.compare import quat_angle
+from companion.replay.compare import _rms, quat_angle
 from companion.replay.recording import FlightError
 
 ROOT = Path(__file__).resolve().parent.parent.parent
@@ -124,12 +124,6 @@ def _percentile(a, q):
     a = np.asarray(a, float)
     a = a[np.isfinite(a)]
     return float(np.percentile(a, q)) if a.size else None
-
-
-def _rms(a):
-    a = np.asarray(a, float)
-    a = a[np.isfinite(a)]
-    return float(math.sqrt(float(np.mean(a * a)))) if a.size else None
 
 
 def measure(tl, resp: dict, window_s: float) -> dict:

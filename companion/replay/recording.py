@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.replay.tlog import TlogError, TlogMessage, read_tlog
+from companion.replay.tlog import TlogMessage, read_tlog
 
 
 class FlightError(ValueError):
