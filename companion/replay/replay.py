@@ -319,7 +319,8 @@ def build(rec: Recording, controller: str | None = None, config_file: str | None
     ctl_name = controller or meta["controller"]
     cfg = st.service_settings(data, connect_url="replay://" + str(rec.dir),
                               duration_s=meta.get("duration_s"), inner_loop=meta.get("inner_loop"),
-                              rate_hz=meta.get("control_rate_hz"), file=file)
+                              rate_hz=None if config_file is not None else meta.get("control_rate_hz"),
+                              file=file)
     cfg.origin = data["origin"]
     cfg.setpoints = meta.get("setpoints") or "attitude"
     cfg.attempt_marker = None
@@ -382,8 +383,10 @@ def replay(flight, controller: str | None = None, config_file: str | None = None
     tl = timeline(rec)
     cfg, setup, loop_ctl, att_loop, term_names, prov = build(rec, controller, config_file)
     if abs(cfg.step_s - tl.step_s) > 1e-12:
-        raise ValueError(f"{rec.dir}: the settings' control rate ({cfg.control_rate_hz} Hz) is not "
-                         f"the recording's ({1 / tl.step_s} Hz): the steps cannot be lined up")
+        from companion.config import ConfigError
+        raise ConfigError(config_file or str(rec.dir / "meta.json"), "rates.control_hz",
+                          f"the recording's control rate, {1 / tl.step_s:g} Hz (the steps must line up)",
+                          cfg.control_rate_hz)
     # The virtual clock starts at a fixed round number, so that the same input gives the same
     # output bit for bit. Until FlightService takes the injected clock, one of its checks
     # (_estimate_ok) still compares the real time.monotonic() with sample arrival times: a start

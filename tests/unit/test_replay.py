@@ -299,3 +299,11 @@ def test_into_plant_prints_its_comparison(name, tmp_path):
         assert out["velocity_divergence_p95_m_s"] < 0.2
     assert "attitude error" in proc.stderr and "re-anchored" in proc.stderr
     assert (tmp_path / "into_plant.png").stat().st_size > 0
+
+
+def test_settings_at_another_control_rate_exit_2_naming_the_file_and_key(tmp_path):
+    data = yaml.safe_load((REPO / "configs" / "companion.yaml").read_text())
+    data["rates"]["control_hz"] = 50.0
+    path = tmp_path / "fifty.yaml"
+    path.write_text(yaml.safe_dump(data))
+    _one_line_exit_2(run_cli(FLIGHTS / "spiral", "--config", path), str(path), "rates.control_hz", "100 Hz")
