@@ -261,9 +261,9 @@ def timeline(rec: Recording) -> Timeline:
         mono_t0 = float(ev["t_s"]) - float(row_tau[0]) + 0.5 * step if ev else 0.0
     events = [(float(e["t_s"]) - mono_t0, e) for e in rec.events if isinstance(e.get("t_s"), (int, float))
               and e.get("event") != "failsafe"]
-    # the end of the recording: its last message either way, or its last event
-    end_tau = max([t[-1].at for t in timed.values() if t] + [rec.messages[-1].t_unix_s + off]
-                  + [tau for tau, _ in events[-1:]] + [float(row_tau[-1])])
+    # the end of the recording: its last message either way (a tlog cut at a record boundary
+    # ends the replay there, even where flight.csv and events.jsonl go on)
+    end_tau = max([t[-1].at for t in timed.values() if t] + [rec.messages[-1].t_unix_s + off])
     tl = Timeline(step, row_k, row_tau, timed,
                   [Timed(m.t_unix_s + off, m) for m in acks], [Timed(m.t_unix_s + off, m) for m in sent],
                   events, off, mono_t0, float(end_tau), matched=sum(len(v) for v in exact.values()))

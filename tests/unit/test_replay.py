@@ -228,6 +228,12 @@ def test_a_truncated_tlog_exits_2_naming_the_file_and_the_offset(tmp_path):
     cut = msgs[500].offset
     tlog.write_bytes(tlog.read_bytes()[:cut + 13])      # the time stamp and part of a packet
     _one_line_exit_2(run_cli(d), str(tlog), f"byte {cut}", "truncated")
+    # cut at that offset, the flight replays up to there (the CSV and events go on: not used)
+    tlog.write_bytes(tlog.read_bytes()[:cut])
+    run = replay(d)
+    c = _compare(run)
+    assert 0 < c.n == c.n_recorded < len(report.read_csv(d / "flight.csv")["t_loop_s"])
+    assert c.max_quat_angle_rad <= 1e-6 and c.max_thrust_diff <= 1e-6 and run.failsafes == []
 
 
 def test_a_corrupted_tlog_exits_2_naming_the_file_and_the_offset(tmp_path):
