@@ -46,7 +46,6 @@ class Recording:
     meta: dict
     events: list[dict]
     csv: dict                               # column -> np.ndarray (companion.report.read_csv)
-    tlog_end_offset: int = 0
 
     @property
     def step_s(self) -> float:
@@ -121,8 +120,7 @@ def load_flight(path) -> Recording:
             or len(csv["t_loop_s"]) == 0:
         raise FlightError(f"{tlog}: no flight in it (no SET_ATTITUDE_TARGET sent, no control step "
                           "logged)")
-    end = messages[-1].offset if messages else 0
-    return Recording(folder, tlog, messages, meta, events, csv, end)
+    return Recording(folder, tlog, messages, meta, events, csv)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -306,15 +304,6 @@ def _consistent(taus, exact, uses):
         if deliver[j] < deliver[j - 1]:
             deliver[j] = deliver[j - 1]
     return list(t), list(deliver)
-
-
-def _between(stream: list[Timed], pred) -> tuple[float, float] | None:
-    """(arrival of the last message of ``stream`` for which pred holds, arrival of the next)."""
-    for i, t in enumerate(stream):
-        if pred(t.msg.fields):
-            nxt = stream[i + 1].tau if i + 1 < len(stream) else math.inf
-            return t.tau, nxt
-    return None
 
 
 def _anchors(tl: Timeline, rec: Recording) -> dict[str, float]:
