@@ -104,14 +104,16 @@ class ControllerBase:
         else:
             self.output_limits = (-lim, lim)
         self._limited = bool(np.isfinite(lim).any())
-        #: the bounds as two lists of floats (for the float path :meth:`update3`)
+        #: the bounds as two lists of floats (what the law and the clip use)
         self._bounds_f = ((-lim).tolist(), lim.tolist())
         self._zero = np.zeros(self.channels)
         self._clear_statistics()
         self._terms: dict[str, np.ndarray] = {}
         self._output_unclipped = self._zero.copy()
-        # the last float-path result, turned into arrays only when someone reads it
+        # the last update's (terms, unclipped output) as floats, turned into arrays only when
+        # someone reads them
         self._pending: tuple | None = None
+        self._terms_f: dict[str, list] = {}
 
     def _clear_statistics(self) -> None:
         self.off_grid_steps = 0
@@ -124,9 +126,10 @@ class ControllerBase:
         self._terms = {}
         self._output_unclipped = self._zero.copy()
         self._pending = None
+        self._terms_f = {}
 
     def _materialise(self) -> None:
-        """Turn the last :meth:`update3` result (plain floats) into the arrays the properties give."""
+        """Turn the last update's result (plain floats) into the arrays the properties give."""
         terms, u = self._pending
         self._pending = None
         self._terms = {k: np.array(v) for k, v in terms.items()}
@@ -138,6 +141,12 @@ class ControllerBase:
         if self._pending is not None:
             self._materialise()
         return dict(self._terms)
+
+    @property
+    def terms_f(self) -> dict[str, list]:
+        """:attr:`terms` as plain floats (a list of ``channels`` floats per term), no arrays
+        built; the dict belongs to the caller (the next update makes a new one)."""
+        return self._terms_f
 
     @property
     def output_unclipped(self) -> np.ndarray:
@@ -175,44 +184,39 @@ class ControllerBase:
         self.updates += 1
         return dt
 
-    def _law(self, e: np.ndarray, r: np.ndarray, dt: float) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        """The control law: ``(terms, their sum)`` for checked inputs (subclasses)."""
+    def _law(self, e: list, r: list, dt: float) -> tuple[dict[str, list], list]:
+        """The control law: ``(terms, their sum)`` for checked inputs, each a list of ``channels``
+        floats (subclasses). The one implementation: :meth:`update` (arrays) and :meth:`update3`
+        (floats) are its edges."""
         raise NotImplementedError
+
+    def _finish(self, terms: dict[str, list], u: list) -> list:
+        """Keep the law's result for the properties; return ``u`` clipped to the output limits."""
+        self._pending = (terms, u)
+        self._terms_f = terms
+        if not self._limited:
+            return u
+        return [lo if x < lo else (hi if x > hi else x)           # min(max(u, lo), hi), lo < hi
+                for x, lo, hi in zip(u, self._bounds_f[0], self._bounds_f[1])]
 
     def update(self, error, error_rate, dt_s: float) -> np.ndarray:
         """One control step; returns the output clipped to :attr:`output_limits`, shape (channels,)."""
         e, r, dt = self._check(error, error_rate, dt_s)
-        terms, u = self._law(e, r, dt)
+        terms, u_f = self._law(e.tolist(), r.tolist(), dt)
+        u = np.array(u_f)
         if not all(map(math.isfinite, u.tolist())):
             self.reset()
             raise ValueError(
                 f"{type(self).__name__}: the output overflowed to {u.tolist()} for finite inputs "
                 f"(error {e.tolist()}, error_rate {r.tolist()}); the controller has been reset")
-        self._pending = None
-        self._terms = terms
-        self._output_unclipped = u
-        if self._limited:
-            lo, hi = self.output_bounds
-            return np.minimum(np.maximum(u, lo), hi)
-        return u.copy()
-
-    def _law3(self, e0: float, e1: float, e2: float, r0: float, r1: float, r2: float, dt: float
-              ) -> tuple[dict[str, tuple], float, float, float]:
-        """:meth:`_law` on plain floats for 3 channels: ``(terms as 3-tuples, u0, u1, u2)``.
-
-        This generic form runs :meth:`_law` on arrays; the controllers override it with float
-        arithmetic doing the same operations in the same order (equal to rounding).
-        """
-        terms, u = self._law(np.array([e0, e1, e2]), np.array([r0, r1, r2]), dt)
-        u0, u1, u2 = u.tolist()
-        return {k: tuple(v.tolist()) for k, v in terms.items()}, u0, u1, u2
+        return np.array(self._finish(terms, u_f))
 
     def update3(self, e0: float, e1: float, e2: float, r0: float, r1: float, r2: float,
                 dt_s: float) -> tuple[float, float, float]:
-        """:meth:`update` for a 3-channel controller on plain floats (the loops' fast path).
+        """:meth:`update` for a 3-channel controller on plain floats (the loops' path: no arrays).
 
-        Same semantics as ``update([e0, e1, e2], [r0, r1, r2], dt_s)``: non-finite inputs and a bad
-        ``dt_s`` are refused with ``ValueError``, the step statistics are recorded, the
+        Same law and semantics as ``update([e0, e1, e2], [r0, r1, r2], dt_s)``: non-finite inputs
+        and a bad ``dt_s`` are refused with ``ValueError``, the step statistics are recorded, the
         anti-windup and the output limits act alike, and :attr:`terms`, :attr:`output_unclipped`
         and :attr:`saturated` describe this update afterwards. Returns the clipped output.
         """
@@ -223,67 +227,52 @@ class ControllerBase:
                 if not all(map(math.isfinite, vals)):
                     raise ValueError(f"{name} must be finite, got {[float(v) for v in vals]}")
         dt = self._count_step(dt_s)
-        terms, u0, u1, u2 = self._law3(e0, e1, e2, r0, r1, r2, dt)
+        terms, u = self._law([e0, e1, e2], [r0, r1, r2], dt)
+        u0, u1, u2 = u
         if not math.isfinite(u0 + u1 + u2) and not all(map(math.isfinite, (u0, u1, u2))):
             self.reset()
             raise ValueError(
                 f"{type(self).__name__}: the output overflowed to {[u0, u1, u2]} for finite inputs "
                 f"(error {[e0, e1, e2]}, error_rate {[r0, r1, r2]}); the controller has been reset")
-        self._pending = (terms, (u0, u1, u2))
-        if self._limited:
-            (l0, l1, l2), (h0, h1, h2) = self._bounds_f      # min(max(u, lo), hi), lo < hi
-            return (l0 if u0 < l0 else (h0 if u0 > h0 else u0),
-                    l1 if u1 < l1 else (h1 if u1 > h1 else u1),
-                    l2 if u2 < l2 else (h2 if u2 > h2 else u2))
-        return u0, u1, u2
+        c0, c1, c2 = self._finish(terms, u)
+        return c0, c1, c2
 
 
-def conditional_integration(integrator, ki: np.ndarray, known: np.ndarray, e: np.ndarray,
-                            dt_int: float, hi: np.ndarray, limited: bool):
-    """Anti-windup by conditional integration; returns ``(i, u)``: the integral term ``ki * I`` and
-    the unclipped output ``known + i``.
+def pid_form(integrator, gains: tuple, e: list, y: list, extra, dt_int: float, hi: list):
+    """The PID form of eqs. 15-18 on lists of floats, per channel: ``u = kp e + kd y + extra + i``
+    with the integral term ``i = ki I`` under anti-windup; returns ``(p, i, d, u)``, each a list
+    of ``channels`` floats (``u`` unclipped).
 
-    ``known`` is the sum of the other terms, ``hi`` the symmetric output limit per channel and
-    ``limited`` whether any channel has a finite one. The integrator's candidate value is
-    committed on a channel unless the output with it would be saturated and the increment pushes
-    further into that saturation (then the integral is held on that channel).
+    ``gains = (kp, ki, kd)`` (lists of floats); ``y`` is what the derivative gain multiplies (the
+    error rate for eq. 15, ``D^mu`` for eq. 16); ``extra`` a list of floats added to the output
+    before the anti-windup sees it (the S-plane term of eq. 18), or ``itertools.repeat(None)``
+    for none. ``integrator`` is a :class:`~companion.core.fractional.RebuiltIntegral`: its
+    fractional part advances with ``e`` (``v = D^(1-lambda) e``), ``I + v dt_int`` is clamped to
+    its limit, and the candidate is committed on a channel unless the output with it would be
+    saturated (``|u| > hi``, the limits are symmetric) and the increment pushes further into that
+    saturation: conditional integration (then the integral is held on that channel).
     """
-    old = integrator.value
-    cand = integrator._propose(e, dt_int)
-    i = ki * cand
-    u = known + i
-    if limited:
-        over = np.abs(u) > hi                        # saturated channels (the limits are symmetric)
-        if np.count_nonzero(over):
-            hold = over & (u * (cand - old) > 0.0)   # ki >= 0: the increment has the sign of cand - old
-            if np.count_nonzero(hold):
-                i = ki * integrator.accept(~hold)
-                return i, known + i
-    integrator.accept()
-    return i, u
-
-
-def conditional_integration3(integrator, ki, known, e0: float, e1: float, e2: float,
-                             dt_int: float, hi, limited: bool):
-    """:func:`conditional_integration` on plain floats for 3 channels (same operations, same order).
-
-    ``ki``, ``known`` and ``hi`` are 3-sequences of floats; returns ``(i, u)`` as two 3-tuples.
-    """
-    k0, k1, k2 = ki
-    n0, n1, n2 = known
-    o0, o1, o2 = integrator._state3()
-    c0, c1, c2 = integrator._propose3(o0, o1, o2, e0, e1, e2, dt_int)
-    i0, i1, i2 = k0 * c0, k1 * c1, k2 * c2
-    u0, u1, u2 = n0 + i0, n1 + i1, n2 + i2
-    if limited:
-        h0, h1, h2 = hi
-        hold0 = abs(u0) > h0 and u0 * (c0 - o0) > 0.0
-        hold1 = abs(u1) > h1 and u1 * (c1 - o1) > 0.0
-        hold2 = abs(u2) > h2 and u2 * (c2 - o2) > 0.0
-        if hold0 or hold1 or hold2:
-            v0, v1, v2 = (o0 if hold0 else c0), (o1 if hold1 else c1), (o2 if hold2 else c2)
-            integrator._commit3(v0, v1, v2)
-            i0, i1, i2 = k0 * v0, k1 * v1, k2 * v2
-            return (i0, i1, i2), (n0 + i0, n1 + i1, n2 + i2)
-    integrator._commit3(c0, c1, c2)
-    return (i0, i1, i2), (u0, u1, u2)
+    kp, ki, kd = gains
+    lim_hi, lim_lo = integrator._limits_f
+    p_out, i_out, d_out, u_out, kept = [], [], [], [], []
+    for kp_c, ki_c, kd_c, e_c, y_c, x_c, o, v, h, c_hi, c_lo in zip(
+            kp, ki, kd, e, y, extra, integrator._state, integrator.derivative._push(e), hi,
+            lim_hi, lim_lo):
+        p = kp_c * e_c
+        d = kd_c * y_c
+        n = p + d if x_c is None else p + d + x_c
+        c = o + v * dt_int
+        c = c_lo if c < c_lo else (c_hi if c > c_hi else c)      # the clamp of RebuiltIntegral
+        i = ki_c * c
+        u = n + i
+        if abs(u) > h and u * (c - o) > 0.0:     # ki >= 0: the increment has the sign of c - o
+            c = o
+            i = ki_c * o
+            u = n + i
+        p_out.append(p)
+        i_out.append(i)
+        d_out.append(d)
+        u_out.append(u)
+        kept.append(c)
+    integrator._commit(kept)
+    return p_out, i_out, d_out, u_out

@@ -26,12 +26,12 @@ Terms ``{"p", "i", "d"}``. Gains and limits are per axis (scalar or length-``cha
 from __future__ import annotations
 
 import math
+from itertools import repeat
 from typing import Sequence
 
 import numpy as np
 
-from companion.core.controller_base import (ControllerBase, conditional_integration,
-                                            conditional_integration3, per_axis)
+from companion.core.controller_base import ControllerBase, per_axis, pid_form
 from companion.core.fractional import RebuiltIntegral, make_operator
 from companion.core.pid import integral_state_limit
 
@@ -78,41 +78,18 @@ class FOPID(ControllerBase):
         self._d_op.reset()
         self._fresh = True
 
-    def _fopid_terms(self, e, r, dt, extra: np.ndarray | None):
+    def _fopid_terms(self, e, r, dt, extra):
+        """Eqs. 16-17 on lists of floats: ``(terms, u)``; ``extra`` (a list, or None) is added to
+        the output before the anti-windup sees it (the S-plane term of eq. 18)."""
         x = e if self.derivative == "error" else r
-        if self._fresh:
-            if self._prime_d:
-                self._d_op.prime(x)
-            self._fresh = False
-        p = self.kp * e
-        d = self.kd * self._d_op._push(x)
-        known = p + d if extra is None else p + d + extra
-        i, u = conditional_integration(self._integral, self.ki, known, e, min(dt, 2.0 * self.step_s),
-                                       self.output_bounds[1], self._limited)
-        return {"p": p, "i": i, "d": d}, u
-
-    def _law(self, e, r, dt):
-        return self._fopid_terms(e, r, dt, None)
-
-    def _fopid_terms3(self, e0, e1, e2, r0, r1, r2, dt, extra):
-        """:meth:`_fopid_terms` on plain floats for 3 channels (``extra``: a 3-tuple or None)."""
-        x = (e0, e1, e2) if self.derivative == "error" else (r0, r1, r2)
         if self._fresh:
             if self._prime_d:
                 self._d_op.prime(np.array(x))
             self._fresh = False
-        (p0, p1, p2), ki, (k0, k1, k2) = self._gains_f
-        p = (p0 * e0, p1 * e1, p2 * e2)
-        y0, y1, y2 = self._d_op._push3(*x)
-        d = (k0 * y0, k1 * y1, k2 * y2)
-        if extra is None:
-            known = (p[0] + d[0], p[1] + d[1], p[2] + d[2])
-        else:
-            known = (p[0] + d[0] + extra[0], p[1] + d[1] + extra[1], p[2] + d[2] + extra[2])
-        i, u = conditional_integration3(self._integral, ki, known, e0, e1, e2,
-                                        min(dt, 2.0 * self.step_s), self._bounds_f[1], self._limited)
+        p, i, d, u = pid_form(self._integral, self._gains_f, e, self._d_op._push(x),
+                              repeat(None) if extra is None else extra,
+                              min(dt, 2.0 * self.step_s), self._bounds_f[1])
         return {"p": p, "i": i, "d": d}, u
 
-    def _law3(self, e0, e1, e2, r0, r1, r2, dt):
-        terms, u = self._fopid_terms3(e0, e1, e2, r0, r1, r2, dt, None)
-        return terms, u[0], u[1], u[2]
+    def _law(self, e, r, dt):
+        return self._fopid_terms(e, r, dt, None)

@@ -5,7 +5,7 @@ FOPID of eqs. 16-17 and the S-plane term of eq. 11 scaled by ``K_s``:
 
 (the printed eq. 18 multiplies ``e`` by the operators' impulse responses and reads ``k_I e`` and
 ``k_2 e`` in the sigmoid; see paper-notes.md). The FOPID part is exactly :class:`~.fopid.FOPID`
-with the same gains and options; the S-plane part is :func:`~.splane.splane_surface`. The
+with the same gains and options; the S-plane part is :func:`~.splane.splane`. The
 anti-windup of the integral sees the whole output, the S-plane term included.
 
 Terms ``{"p", "i", "d", "s"}``.
@@ -15,11 +15,9 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-import numpy as np
-
 from companion.core.controller_base import per_axis
 from companion.core.fopid import FOPID
-from companion.core.splane import splane3, splane_surface  # noqa: F401  (splane_surface: the law it inlines)
+from companion.core.splane import splane
 
 
 class FOPIDSPlane(FOPID):
@@ -38,17 +36,10 @@ class FOPIDSPlane(FOPID):
         self.k1 = per_axis(k1, c, "k1", lo=0.0)
         self.k2 = per_axis(k2, c, "k2", lo=0.0)
         self.ks = per_axis(ks, c, "ks", lo=0.0)
-        self._half_k1, self._half_k2 = 0.5 * self.k1, 0.5 * self.k2
-        self._splane_f = (self._half_k1.tolist(), self._half_k2.tolist(), self.ks.tolist())
+        self._splane_f = ((0.5 * self.k1).tolist(), (0.5 * self.k2).tolist(), self.ks.tolist())
 
     def _law(self, e, r, dt):
-        s = self.ks * np.tanh(self._half_k1 * e + self._half_k2 * r)   # = ks * splane_surface(...)
+        s = splane(self._splane_f, e, r)
         terms, u = self._fopid_terms(e, r, dt, s)
         terms["s"] = s
         return terms, u
-
-    def _law3(self, e0, e1, e2, r0, r1, r2, dt):
-        s = splane3(self._splane_f, e0, e1, e2, r0, r1, r2)
-        terms, u = self._fopid_terms3(e0, e1, e2, r0, r1, r2, dt, s)
-        terms["s"] = s
-        return terms, u[0], u[1], u[2]

@@ -144,7 +144,7 @@ class GrunwaldLetnikov:
         self._w_rev = np.ascontiguousarray(w[::-1])        # oldest sample first
         self._buf = np.zeros((2 * self.memory, self.channels))
         self._pos = 0
-        self._out3 = np.zeros(self.channels)               # output buffer of _push3
+        self._out = np.zeros(self.channels)                # output buffer of _push
         self._flat = self._buf.reshape(-1)                 # a view (reset/prime write in place)
 
     def reset(self) -> None:
@@ -159,35 +159,24 @@ class GrunwaldLetnikov:
 
     def update(self, x) -> np.ndarray:
         """Push one sample (scalar or shape (channels,)); return ``D^order x`` at it, shape (channels,)."""
-        return self._push(_sample(x, self.channels))
+        return np.array(self._push(_sample(x, self.channels).tolist()))
 
-    def _push(self, a: np.ndarray) -> np.ndarray:
-        """:meth:`update` for an already checked float array of shape (channels,)."""
+    def _push(self, x: list) -> list:
+        """The operator itself: push one checked sample (``channels`` floats), return ``D^order x``
+        at it as ``channels`` floats. :meth:`update` is this on arrays."""
         p = self._pos
         m = self.memory
-        buf = self._buf
-        buf[p] = a
-        buf[p + m] = a
-        y = self._w_rev @ buf[p + 1:p + 1 + m]
+        f = self._flat          # scalar stores into a flat view: no array made from the list
+        k = self.channels * p
+        j = k + self.channels * m
+        for v in x:
+            f[k] = v
+            f[j] = v
+            k += 1
+            j += 1
+        np.dot(self._w_rev, self._buf[p + 1:p + 1 + m], out=self._out)
         self._pos = p + 1 if p + 1 < m else 0
-        return y
-
-    def _push3(self, x0: float, x1: float, x2: float) -> tuple[float, float, float]:
-        """:meth:`_push` for 3 channels on plain floats (checked by the caller); a float tuple."""
-        p = self._pos
-        m = self.memory
-        f = self._flat                       # scalar stores into a flat view: 3x cheaper than rows
-        k = 3 * p
-        f[k] = x0
-        f[k + 1] = x1
-        f[k + 2] = x2
-        k += 3 * m
-        f[k] = x0
-        f[k + 1] = x1
-        f[k + 2] = x2
-        np.dot(self._w_rev, self._buf[p + 1:p + 1 + m], out=self._out3)
-        self._pos = p + 1 if p + 1 < m else 0
-        return tuple(self._out3.tolist())
+        return self._out.tolist()
 
 
 class Identity:
@@ -207,11 +196,8 @@ class Identity:
     def update(self, x) -> np.ndarray:
         return _sample(x, self.channels).copy()
 
-    def _push(self, a: np.ndarray) -> np.ndarray:
-        return a
-
-    def _push3(self, x0: float, x1: float, x2: float) -> tuple[float, float, float]:
-        return x0, x1, x2
+    def _push(self, x: list) -> list:
+        return x
 
 
 def oustaloup_zpk(order: float, band_rad_s: tuple[float, float], n: int):
@@ -321,7 +307,7 @@ class Oustaloup:
         m[1:, :ns], m[1:, ns] = a, b
         self._m = m
         self._z = np.zeros((ns + 1, self.channels))      # [x; u], u in the last row
-        self._out3 = np.zeros((ns + 1, self.channels))   # output buffer of _push3
+        self._out = np.zeros((ns + 1, self.channels))    # output buffer of _push
         self._z_flat = self._z.reshape(-1)                # a view (reset/prime write in place)
 
     def _section(self, z: float, p: float, gain: float) -> tuple[float, float, float]:
@@ -355,30 +341,22 @@ class Oustaloup:
 
     def update(self, x) -> np.ndarray:
         """Push one sample; return the filter output, shape (channels,)."""
-        return self._push(_sample(x, self.channels))
+        return np.array(self._push(_sample(x, self.channels).tolist()))
 
-    def _push(self, u: np.ndarray) -> np.ndarray:
-        """:meth:`update` for an already checked float array of shape (channels,)."""
+    def _push(self, x: list) -> list:
+        """The filter itself: push one checked sample (``channels`` floats), return the output as
+        ``channels`` floats. :meth:`update` is this on arrays."""
         z = self._z
         n = self._n_states
-        z[n] = u
-        out = self._m @ z
-        z[:n] = out[1:]
-        return out[0]
-
-    def _push3(self, x0: float, x1: float, x2: float) -> tuple[float, float, float]:
-        """:meth:`_push` for 3 channels on plain floats (checked by the caller); a float tuple."""
-        z = self._z
-        n = self._n_states
-        f = self._z_flat
-        k = 3 * n
-        f[k] = x0
-        f[k + 1] = x1
-        f[k + 2] = x2
-        out = self._out3
+        f = self._z_flat        # scalar stores into a flat view: no array made from the list
+        k = self.channels * n
+        for v in x:
+            f[k] = v
+            k += 1
+        out = self._out
         np.matmul(self._m, z, out=out)
         z[:n] = out[1:]
-        return tuple(out[0].tolist())
+        return out[0].tolist()
 
     def frequency_response(self, w_rad_s) -> np.ndarray:
         """Complex response of the discrete cascade at ``z = exp(j w h)`` (array of frequencies)."""
@@ -453,20 +431,17 @@ class RebuiltIntegral:
         if np.isnan(lim).any() or (lim < 0.0).any():
             raise ValueError(f"integral limit must be >= 0 (inf allowed), got {limit!r}")
         self.limit = lim
-        self._neg_limit = -lim
-        self._clamped = bool(np.isfinite(lim).any())
-        self._limits_f = (lim.tolist(), (-lim).tolist())     # (hi, lo) floats for _propose3
+        self._limits_f = (lim.tolist(), (-lim).tolist())     # (hi, lo) as floats
         self.derivative = make_operator(1.0 - lam, self.step_s, operator, self.channels,
                                         memory=memory, band_rad_s=band_rad_s, n=n,
                                         discretization=discretization)
-        self._value_f: tuple | None = None
-        self.value = np.zeros(self.channels)
-        self._candidate = self.value.copy()
+        self._state = [0.0] * self.channels        # the integral I, one float per channel
+        self._candidate = list(self._state)
 
     def reset(self) -> None:
         self.derivative.reset()
-        self.value = np.zeros(self.channels)
-        self._candidate = self.value.copy()
+        self._state = [0.0] * self.channels
+        self._candidate = list(self._state)
 
     def propose(self, e, dt_s: float | None = None) -> np.ndarray:
         """Advance the fractional part with ``e`` and return the candidate (clamped) integral.
@@ -474,56 +449,41 @@ class RebuiltIntegral:
         ``dt_s`` (default ``step_s``) is the step of the integer integrator only; the fractional
         part always assumes ``step_s``.
         """
-        return self._propose(_sample(e, self.channels), self.step_s if dt_s is None else float(dt_s))
+        return np.array(self._propose(_sample(e, self.channels).tolist(),
+                                      self.step_s if dt_s is None else float(dt_s)))
 
-    def _propose(self, e: np.ndarray, dt: float) -> np.ndarray:
-        cand = self.value + self.derivative._push(e) * dt
-        if self._clamped:
-            cand = np.minimum(np.maximum(cand, self._neg_limit), self.limit)
+    def _propose(self, e: list, dt: float) -> list:
+        """The integral itself on floats: push the checked sample ``e`` (``channels`` floats)
+        through ``D^(1-lambda)``, return the candidate ``clamp(I + v dt, -limit, limit)`` per
+        channel (not committed: :meth:`_commit` does that)."""
+        hi, lo = self._limits_f
+        cand = []
+        for o, v, h, m in zip(self._state, self.derivative._push(e), hi, lo):
+            c = o + v * dt
+            cand.append(m if c < m else (h if c > h else c))     # as np.clip(c, lo, hi)
         self._candidate = cand
         return cand
+
+    def _commit(self, values: list) -> None:
+        """Set the integral state (``channels`` floats)."""
+        self._state = values
 
     @property
     def value(self) -> np.ndarray:
         """The integral state, shape (channels,)."""
-        if self._value_f is not None:            # the float path left it as plain floats
-            self._value = np.array(self._value_f)
-            self._value_f = None
-        return self._value
+        return np.array(self._state)
 
     @value.setter
-    def value(self, v: np.ndarray) -> None:
-        self._value = v
-        self._value_f = None
-
-    def _state3(self) -> tuple[float, float, float]:
-        """The integral state of a 3-channel integral as three floats (the float path)."""
-        f = self._value_f
-        return f if f is not None else tuple(self._value.tolist())
-
-    def _commit3(self, v0: float, v1: float, v2: float) -> None:
-        """Set the integral state of a 3-channel integral from floats (the float path)."""
-        self._value_f = (v0, v1, v2)
-
-    def _propose3(self, o0: float, o1: float, o2: float, e0: float, e1: float, e2: float,
-                  dt: float) -> tuple[float, float, float]:
-        """:meth:`_propose` for 3 channels on plain floats from the state ``o`` (:meth:`_state3`);
-        returns the clamped candidate, the caller commits it with :meth:`_commit3`."""
-        v0, v1, v2 = self.derivative._push3(e0, e1, e2)
-        c0, c1, c2 = o0 + v0 * dt, o1 + v1 * dt, o2 + v2 * dt
-        if self._clamped:
-            (l0, l1, l2), (m0, m1, m2) = self._limits_f   # min(max(c, lo), hi), as np.clip
-            c0 = m0 if c0 < m0 else (l0 if c0 > l0 else c0)
-            c1 = m1 if c1 < m1 else (l1 if c1 > l1 else c1)
-            c2 = m2 if c2 < m2 else (l2 if c2 > l2 else c2)
-        return c0, c1, c2
+    def value(self, v) -> None:
+        self._state = np.broadcast_to(np.asarray(v, dtype=float), (self.channels,)).tolist()
 
     def accept(self, allow=None) -> np.ndarray:
         """Commit the candidate where ``allow`` (bool per channel; None = all); return the value."""
         if allow is None:
-            self.value = self._candidate
+            self._state = self._candidate
         else:
-            self.value = np.where(allow, self._candidate, self.value)
+            allow = np.broadcast_to(np.asarray(allow, dtype=bool), (self.channels,)).tolist()
+            self._state = [c if a else o for a, c, o in zip(allow, self._candidate, self._state)]
         return self.value
 
     def update(self, e, dt_s: float | None = None) -> np.ndarray:

@@ -13,11 +13,11 @@
 from __future__ import annotations
 
 import math
+from itertools import repeat
 
 import numpy as np
 
-from companion.core.controller_base import (ControllerBase, conditional_integration,
-                                            conditional_integration3, per_axis)
+from companion.core.controller_base import ControllerBase, per_axis, pid_form
 from companion.core.fractional import RebuiltIntegral
 
 
@@ -49,17 +49,6 @@ class PID(ControllerBase):
         self._integral.reset()
 
     def _law(self, e, r, dt):
-        p = self.kp * e
-        d = self.kd * r
-        i, u = conditional_integration(self._integral, self.ki, p + d, e, min(dt, 2.0 * self.step_s),
-                                       self.output_bounds[1], self._limited)
+        p, i, d, u = pid_form(self._integral, self._gains_f, e, r, repeat(None),
+                              min(dt, 2.0 * self.step_s), self._bounds_f[1])
         return {"p": p, "i": i, "d": d}, u
-
-    def _law3(self, e0, e1, e2, r0, r1, r2, dt):
-        (p0, p1, p2), ki, (d0, d1, d2) = self._gains_f
-        p = (p0 * e0, p1 * e1, p2 * e2)
-        d = (d0 * r0, d1 * r1, d2 * r2)
-        i, u = conditional_integration3(self._integral, ki, (p[0] + d[0], p[1] + d[1], p[2] + d[2]),
-                                        e0, e1, e2, min(dt, 2.0 * self.step_s),
-                                        self._bounds_f[1], self._limited)
-        return {"p": p, "i": i, "d": d}, u[0], u[1], u[2]

@@ -32,7 +32,6 @@ Pure: numpy and math only; time comes in as ``dt_s``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -44,7 +43,6 @@ _EPS = 1e-9
 THRUST_PROJECTIONS = ("planned", "current")
 
 
-@dataclass
 class PositionCommand:
     """What the outer loop asks for after one update.
 
@@ -52,17 +50,57 @@ class PositionCommand:
     limits; ``thrust_n``: collective thrust (N) along ``-z_b``; ``q_d``: wanted attitude (body ->
     NED, canonical); ``terms``: the controller's individual terms (m/s^2 each, per axis);
     ``saturated``: any limit was active (controller output, tilt or thrust).
+
+    The loop builds it from plain floats (``accel_f``, ``q_d_f``, ``body_z_f``: tuples;
+    ``terms_f``: a sequence of floats per term) and makes no array per step: ``accel``, ``q_d``,
+    ``body_z`` and ``terms`` are arrays made when first read.
     """
 
-    accel: np.ndarray
-    thrust_n: float
-    q_d: np.ndarray
-    terms: dict[str, np.ndarray]
-    saturated: bool
-    tilt_limited: bool = False
-    thrust_limited: bool = False
-    control_limited: bool = False
-    body_z: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+    __slots__ = ("accel_f", "thrust_n", "q_d_f", "terms_f", "saturated", "tilt_limited",
+                 "thrust_limited", "control_limited", "body_z_f", "_arrays")
+
+    def __init__(self, accel_f, thrust_n: float, q_d_f, terms_f, saturated: bool,
+                 tilt_limited: bool = False, thrust_limited: bool = False,
+                 control_limited: bool = False, body_z_f=(0.0, 0.0, 1.0)):
+        self.accel_f = accel_f
+        self.thrust_n = thrust_n
+        self.q_d_f = q_d_f
+        self.terms_f = terms_f
+        self.saturated = saturated
+        self.tilt_limited = tilt_limited
+        self.thrust_limited = thrust_limited
+        self.control_limited = control_limited
+        self.body_z_f = body_z_f
+        self._arrays: dict = {}
+
+    def _array(self, name: str, values) -> np.ndarray:
+        a = self._arrays.get(name)
+        if a is None:
+            a = self._arrays[name] = np.array(values, dtype=float)
+        return a
+
+    @property
+    def accel(self) -> np.ndarray:
+        return self._array("accel", self.accel_f)
+
+    @property
+    def q_d(self) -> np.ndarray:
+        return self._array("q_d", self.q_d_f)
+
+    @property
+    def body_z(self) -> np.ndarray:
+        return self._array("body_z", self.body_z_f)
+
+    @property
+    def terms(self) -> dict[str, np.ndarray]:
+        t = self._arrays.get("terms")
+        if t is None:
+            t = self._arrays["terms"] = {k: np.array(v, dtype=float) for k, v in self.terms_f.items()}
+        return t
+
+    def __repr__(self) -> str:
+        return (f"PositionCommand(accel={list(self.accel_f)}, thrust_n={self.thrust_n!r}, "
+                f"q_d={list(self.q_d_f)}, saturated={self.saturated!r})")
 
 
 def limit_tilt(bz_x: float, bz_y: float, bz_z: float, tilt_max_rad: float) -> tuple[float, float, float, bool]:
@@ -85,6 +123,12 @@ def limit_tilt(bz_x: float, bz_y: float, bz_z: float, tilt_max_rad: float) -> tu
 def bodyz_to_attitude(bz_x: float, bz_y: float, bz_z: float, yaw_rad: float) -> np.ndarray:
     """PX4 ``ControlMath::bodyzToAttitude``: the attitude whose body z axis is the given unit vector
     and whose heading is ``yaw_rad`` (the body x axis lies in the plane of z_b and the yaw direction)."""
+    return np.array(_bodyz_to_attitude_f(bz_x, bz_y, bz_z, yaw_rad))
+
+
+def _bodyz_to_attitude_f(bz_x: float, bz_y: float, bz_z: float, yaw_rad: float
+                         ) -> tuple[float, float, float, float]:
+    """:func:`bodyz_to_attitude` as a tuple of floats (the loop's path: no array)."""
     n = math.sqrt(bz_x * bz_x + bz_y * bz_y + bz_z * bz_z)
     if n < _EPS:
         bz_x, bz_y, bz_z = 0.0, 0.0, 1.0
@@ -109,7 +153,8 @@ def bodyz_to_attitude(bz_x: float, bz_y: float, bz_z: float, yaw_rad: float) -> 
     return _quat_from_columns(bx_x, bx_y, bx_z, by_x, by_y, by_z, bz_x, bz_y, bz_z)
 
 
-def _quat_from_columns(m00, m10, m20, m01, m11, m21, m02, m12, m22) -> np.ndarray:
+def _quat_from_columns(m00, m10, m20, m01, m11, m21, m02, m12, m22
+                       ) -> tuple[float, float, float, float]:
     """``quaternion.from_rotation_matrix`` (Shepperd, canonical) on the matrix columns as floats."""
     tr = m00 + m11 + m22
     if tr > 0.0:
@@ -127,7 +172,7 @@ def _quat_from_columns(m00, m10, m20, m01, m11, m21, m02, m12, m22) -> np.ndarra
     n = math.sqrt(w * w + x * x + y * y + z * z)
     if w < 0.0:
         n = -n
-    return np.array([w / n, x / n, y / n, z / n])
+    return w / n, x / n, y / n, z / n
 
 
 def _vec3(name: str, x) -> np.ndarray:
@@ -235,7 +280,7 @@ class PositionLoop:
             ux, uy, uz = ux + ox, uy + oy, uz + oz
         if self.feedforward:
             ux, uy, uz = ux + fx, uy + fy, uz + fz
-        terms = dict(self.controller.terms)
+        terms = self._terms_now()
         cos_now = None
         if self.thrust_projection == "current":
             if q is None:
@@ -245,8 +290,8 @@ class PositionLoop:
             if not n2 > 1e-12:
                 raise ValueError(f"q must be a non-zero quaternion, got {[qw, qx, qy, qz]}")
             cos_now = (qw * qw - qx * qx - qy * qy + qz * qz) / n2
-        return self._command(ux, uy, uz, float(yaw_ref), np.array([ux, uy, uz]), control_limited,
-                             terms, cos_now)
+        return self._command(ux, uy, uz, float(yaw_ref), (ux, uy, uz), control_limited, terms,
+                             cos_now)
 
     def _fast_update(self):
         """The controller's plain-float 3-channel ``update3`` if it has one (same results), else None."""
@@ -255,6 +300,12 @@ class PositionLoop:
             c = self.controller
             d["_update3"] = getattr(c, "update3", None) if getattr(c, "channels", 3) == 3 else None
         return d["_update3"]
+
+    def _terms_now(self) -> dict:
+        """The controller's last terms: its ``terms_f`` (plain floats, no arrays) if it has them,
+        else a copy of ``terms``."""
+        terms = getattr(self.controller, "terms_f", None)
+        return dict(self.controller.terms) if terms is None else terms
 
     def _limits(self):
         """The controller's output limits as two 3-lists of floats (cached: they are fixed)."""
@@ -272,7 +323,7 @@ class PositionLoop:
         if not math.isfinite(yaw_ref):
             raise ValueError(f"yaw_ref must be finite, got {yaw_ref!r}")
         ax, ay, az = a.tolist()
-        return self._command(ax, ay, az, float(yaw_ref), a.copy(), False, {})
+        return self._command(ax, ay, az, float(yaw_ref), (ax, ay, az), False, {})
 
     def _command(self, ax, ay, az, yaw, accel, control_limited, terms, cos_now=None) -> PositionCommand:
         m = self.mass_kg
@@ -314,10 +365,7 @@ class PositionLoop:
                 thrust = self.thrust_min_n
                 thrust_limited = True
 
-        q_d = bodyz_to_attitude(bzx, bzy, bzz, yaw)
         return PositionCommand(
-            accel=accel, thrust_n=float(thrust), q_d=q_d, terms=terms,
-            saturated=bool(tilt_limited or thrust_limited or control_limited),
-            tilt_limited=bool(tilt_limited), thrust_limited=bool(thrust_limited),
-            control_limited=bool(control_limited), body_z=np.array([bzx, bzy, bzz]),
-        )
+            accel, float(thrust), _bodyz_to_attitude_f(bzx, bzy, bzz, yaw), terms,
+            bool(tilt_limited or thrust_limited or control_limited), bool(tilt_limited),
+            bool(thrust_limited), bool(control_limited), (bzx, bzy, bzz))

@@ -325,7 +325,7 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
     omega_ffs_earth = [None] * n_rows
     rate_max = tuple(float(r) for r in lim.rate_max_rad_s)
     if lim.feedforward:
-        q_refs = [ploop.command_from_accel(r.a, r.yaw).q_d.tolist() for r in refs]
+        q_refs = [ploop.command_from_accel(r.a, r.yaw).q_d_f for r in refs]
         for k in range(n_rows):
             wx, wy, wz = error_vector_fast(q_refs[k + 1], q_refs[k])
             omega_ffs_earth[k] = _rotate_f(q_refs[k], wx / dt_pos, wy / dt_pos, wz / dt_pos)
@@ -347,7 +347,7 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
             raise SimulationDiverged(t, str(e), result(len(rec["t"])) if rec["t"] else None) from None
         wind = wind_force(t, dt_pos)
         fwx, fwy, fwz = wind.tolist()
-        qd = cmd.q_d.tolist()
+        qd = cmd.q_d_f
         thrust = cmd.thrust_n
 
         rec["t"].append(t)
@@ -361,7 +361,7 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
         rec["omega"].append(x[10:13])
         rec["q_d"].append(qd)
         rec["thrust_n"].append(thrust)
-        rec["accel_cmd"].append(cmd.accel)
+        rec["accel_cmd"].append(cmd.accel_f)
         rec["torque_nm"].append(tq)
         rec["rotors"].append(x[13:17])
         rec["wind"].append((fwx, fwy, fwz))
@@ -369,9 +369,9 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
         rec["noise_att"].append(na)
         rec["sat"].append(cmd.saturated)
         rec["att_sat"].append(aloop.saturated)
-        for name, val in cmd.terms.items():
+        for name, val in cmd.terms_f.items():
             pos_terms.setdefault(name, []).append(val)
-        for name, val in att_ctrl.terms.items():
+        for name, val in att_ctrl.terms_f.items():
             att_terms.setdefault(name, []).append(val)
         if progress is not None and k % every == 0:
             progress(k / n_rows)

@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from companion.core.controller_base import ControllerBase, per_axis
 
 
-def splane_surface(k1: np.ndarray, k2: np.ndarray, e: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Eq. 11 without the output gain: ``2 / (1 + exp(-k1 e - k2 e_dot)) - 1``, in (-1, 1)."""
-    return np.tanh(0.5 * (k1 * e + k2 * r))
+def splane(coeffs, e: list, r: list) -> list:
+    """Eq. 11 on lists of floats, per channel: ``ks * tanh(k1/2 e + k2/2 e_dot)``
+    (``= ks (2 / (1 + exp(-k1 e - k2 e_dot)) - 1)``); ``coeffs = (k1/2, k2/2, ks)``, each a list of
+    floats. The one implementation of the S-plane law (:class:`SPlane` and eq. 18 use it)."""
+    a, b, g = coeffs
+    return [gi * math.tanh(ai * ei + bi * ri) for ai, bi, gi, ei, ri in zip(a, b, g, e, r)]
 
 
 class SPlane(ControllerBase):
@@ -28,23 +29,8 @@ class SPlane(ControllerBase):
         self.k1 = per_axis(k1, c, "k1", lo=0.0)
         self.k2 = per_axis(k2, c, "k2", lo=0.0)
         self.ks = per_axis(ks, c, "ks", lo=0.0)
-
-        self._half_k1, self._half_k2 = 0.5 * self.k1, 0.5 * self.k2
-        self._splane_f = (self._half_k1.tolist(), self._half_k2.tolist(), self.ks.tolist())
+        self._splane_f = ((0.5 * self.k1).tolist(), (0.5 * self.k2).tolist(), self.ks.tolist())
 
     def _law(self, e, r, dt):
-        s = self.ks * np.tanh(self._half_k1 * e + self._half_k2 * r)   # = ks * splane_surface(...)
+        s = splane(self._splane_f, e, r)
         return {"s": s}, s
-
-    def _law3(self, e0, e1, e2, r0, r1, r2, dt):
-        s = splane3(self._splane_f, e0, e1, e2, r0, r1, r2)
-        return {"s": s}, s[0], s[1], s[2]
-
-
-def splane3(coeffs, e0: float, e1: float, e2: float, r0: float, r1: float, r2: float
-            ) -> tuple[float, float, float]:
-    """``ks * tanh(k1/2 e + k2/2 e_dot)`` on plain floats for 3 channels;
-    ``coeffs = (k1/2, k2/2, ks)``, each a 3-sequence."""
-    (a0, a1, a2), (b0, b1, b2), (g0, g1, g2) = coeffs
-    return (g0 * math.tanh(a0 * e0 + b0 * r0), g1 * math.tanh(a1 * e1 + b1 * r1),
-            g2 * math.tanh(a2 * e2 + b2 * r2))
