@@ -107,6 +107,7 @@ class ControllerBase:
         #: the bounds as two lists of floats (what the law and the clip use)
         self._bounds_f = ((-lim).tolist(), lim.tolist())
         self._zero = np.zeros(self.channels)
+        self._no_extra = (None,) * self.channels        # pid_form's ``extra`` when there is none
         self._clear_statistics()
         self._terms: dict[str, np.ndarray] = {}
         self._output_unclipped = self._zero.copy()
@@ -245,7 +246,7 @@ def pid_form(integrator, gains: tuple, e: list, y: list, extra, dt_int: float, h
 
     ``gains = (kp, ki, kd)`` (lists of floats); ``y`` is what the derivative gain multiplies (the
     error rate for eq. 15, ``D^mu`` for eq. 16); ``extra`` a list of floats added to the output
-    before the anti-windup sees it (the S-plane term of eq. 18), or ``itertools.repeat(None)``
+    before the anti-windup sees it (the S-plane term of eq. 18), or ``channels`` times None
     for none. ``integrator`` is a :class:`~companion.core.fractional.RebuiltIntegral`: its
     fractional part advances with ``e`` (``v = D^(1-lambda) e``), ``I + v dt_int`` is clamped to
     its limit, and the candidate is committed on a channel unless the output with it would be

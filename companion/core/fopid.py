@@ -26,7 +26,6 @@ Terms ``{"p", "i", "d"}``. Gains and limits are per axis (scalar or length-``cha
 from __future__ import annotations
 
 import math
-from itertools import repeat
 from typing import Sequence
 
 import numpy as np
@@ -87,7 +86,7 @@ class FOPID(ControllerBase):
                 self._d_op.prime(np.array(x))
             self._fresh = False
         p, i, d, u = pid_form(self._integral, self._gains_f, e, self._d_op._push(x),
-                              repeat(None) if extra is None else extra,
+                              self._no_extra if extra is None else extra,
                               min(dt, 2.0 * self.step_s), self._bounds_f[1])
         return {"p": p, "i": i, "d": d}, u
 

@@ -13,7 +13,6 @@
 from __future__ import annotations
 
 import math
-from itertools import repeat
 
 import numpy as np
 
@@ -49,6 +48,6 @@ class PID(ControllerBase):
         self._integral.reset()
 
     def _law(self, e, r, dt):
-        p, i, d, u = pid_form(self._integral, self._gains_f, e, r, repeat(None),
+        p, i, d, u = pid_form(self._integral, self._gains_f, e, r, self._no_extra,
                               min(dt, 2.0 * self.step_s), self._bounds_f[1])
         return {"p": p, "i": i, "d": d}, u
