@@ -1,4 +1,5 @@
-"""Benchmarks: how long the paper's 40 s scenario takes to simulate, and on what machine.
+"""Benchmarks: how long the paper's 40 s scenario takes to simulate, what one control step costs,
+and on what machine.
 
 ``companion bench sim`` runs the paper scenario (``spiral-paper`` on the ``paper`` vehicle with the
 ``fopid-splane`` gains and the ``paper`` disturbance) ``repeat`` times and reports the median, the
@@ -6,13 +7,24 @@ minimum and the maximum wall time with the machine it ran on. ``bench plant`` re
 ``python -m hil bench --json --repeats N`` (the plant is a separate process: this module never imports
 ``hil``); ``bench fly`` is the flight service's (``companion.service.bench_fly.run``).
 
+``bench step`` (:func:`bench_step`) times one position-loop step (``PositionLoop.update``: the
+controller of eqs. 15-18 and the thrust and attitude of Fig. 2) for each shipped gain file, replayed
+over the states of a simulated flight, and each fractional operator's step against its memory
+length (GL, eq. 14) or filter order (Oustaloup). :func:`time_calls` times any zero-argument
+callable, so that the whole flight step can be timed the same way. ``companion bench`` alone
+(:func:`bench_summary`) prints the issue's summary object.
+
 Timing lives here and only here: tests never assert on speed (a shared machine is noisy).
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import json
+import math
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -78,12 +90,12 @@ def time_repeated(fn: Callable[[], object], repeat: int) -> dict:
 
 def bench_sim(repeat: int = 3, duration_s: float | None = None, seed: int = 0) -> dict:
     """Time the paper scenario (fopid-splane) ``repeat`` times. ``duration_s`` None: the full 40 s."""
-    from companion import cli
+    from companion import scenario as sc
 
-    scenario = cli.load_scenario(PAPER_SCENARIO["trajectory"], PAPER_SCENARIO["vehicle"],
-                                 PAPER_SCENARIO["controller"], PAPER_SCENARIO["disturbance"])
+    scenario = sc.load_scenario(PAPER_SCENARIO["trajectory"], PAPER_SCENARIO["vehicle"],
+                                PAPER_SCENARIO["controller"], PAPER_SCENARIO["disturbance"])
     sim_s = scenario.duration_s if duration_s is None else float(duration_s)
-    timing = time_repeated(lambda: cli.run_scenario(scenario, duration_s=sim_s, seed=seed), repeat)
+    timing = time_repeated(lambda: sc.run_scenario(scenario, duration_s=sim_s, seed=seed), repeat)
     return {"bench": "sim", "scenario": dict(PAPER_SCENARIO), "sim_s": sim_s, "seed": seed,
             **timing, "realtime_factor": sim_s / timing["median_s"] if timing["median_s"] > 0
             else float("inf"), "machine": machine_info()}
@@ -128,3 +140,265 @@ def format_sim(result: dict) -> str:
         f"  machine: {m['cpu']}, {m['cores']} cores ({m['cores_usable']} usable), "
         f"{m['machine']}, Python {m['python']}, numpy {m['numpy']}",
     ])
+
+
+# ------------------------------------------------------------------------------------------------
+# bench step: one control step, and the fractional operators
+# ------------------------------------------------------------------------------------------------
+
+def time_calls(fn: Callable[[], object], n: int, warmup: int = 100) -> dict:
+    """Call ``fn`` ``warmup`` times untimed, then ``n`` times, each timed on its own
+    (``time.perf_counter``); the per-call cost in microseconds: median, p99, max, mean and ``n``.
+
+    Any zero-argument callable: a position-loop step, an operator's step, or the whole flight step.
+    The timer's own cost (about 0.1 us here) is included.
+    """
+    if n < 1:
+        raise ValueError(f"n: at least 1, got {n}")
+    for _ in range(warmup):
+        fn()
+    clock = time.perf_counter
+    us = []
+    for _ in range(n):
+        t0 = clock()
+        fn()
+        us.append((clock() - t0) * 1e6)
+    return stats_us(us)
+
+
+def stats_us(us: list[float]) -> dict:
+    """Median, p99 (nearest rank), max and mean of a list of microseconds."""
+    s = sorted(us)
+    return {"n": len(s), "median_us": statistics.median(s),
+            "p99_us": s[min(len(s) - 1, math.ceil(0.99 * len(s)) - 1)], "max_us": s[-1],
+            "mean_us": statistics.fmean(s)}
+
+
+def shipped_controllers() -> list[str]:
+    """The gain presets in ``configs/gains`` (names), sorted."""
+    from companion import config
+
+    return sorted(p.stem for p in Path(config.CONFIG_DIR, "gains").glob("*.yaml"))
+
+
+def default_flight_controller() -> str | None:
+    """The ``controller`` of ``configs/companion.yaml`` (what ``companion fly`` flies), if set."""
+    from companion import config
+
+    try:
+        import yaml
+
+        data = yaml.safe_load(Path(config.CONFIG_DIR, "companion.yaml").read_text(encoding="utf-8"))
+        name = data.get("controller") if isinstance(data, dict) else None
+    except (OSError, ImportError, ValueError):
+        return None
+    return name if isinstance(name, str) else None
+
+
+def _vehicle_for(controller: str) -> tuple[str, str]:
+    """(vehicle, trajectory) presets a gain file is designed for: ``z410-*`` gains fly the z410 on
+    ``spiral``, the others the paper's vehicle on ``spiral-paper`` (configs/gains/*.yaml say so)."""
+    return ("z410", "spiral") if controller.startswith("z410") else ("paper", "spiral-paper")
+
+
+def position_step_callable(controller: str, flight_s: float = 10.0):
+    """A zero-argument callable doing one ``PositionLoop.update`` per call, for ``controller``
+    (a gain preset or file), replaying in a ring the states of a simulated flight of ``flight_s``
+    seconds (still air) on the vehicle it is designed for. Returns ``(fn, info)``."""
+    from companion import scenario as sc
+    from companion.core import controllers
+    from companion.core.position_loop import PositionLoop
+    from companion.core.simulate import LoopSettings
+
+    vehicle, trajectory = _vehicle_for(Path(controller).stem)
+    scen = sc.load_scenario(trajectory, vehicle, controller, "none")
+    res = sc.run_scenario(scen, duration_s=min(flight_s, scen.duration_s), seed=0)
+    gains = scen.gains
+    step_s = 1.0 / scen.rate_pos_hz
+    lim = LoopSettings.from_mapping(gains["loop"], scen.vehicle)
+
+    def make_loop():
+        return PositionLoop(controllers.build(gains["position"], step_s, 3), scen.vehicle.mass_kg,
+                            scen.vehicle.g, lim.tilt_max_rad, lim.thrust_min_n, lim.thrust_max_n,
+                            feedforward=lim.feedforward, thrust_projection=lim.thrust_projection)
+
+    rows = [(res.p_ref[k], res.v_ref[k], res.a_ref[k], float(res.yaw_ref[k]), res.p[k], res.v[k],
+             res.q[k]) for k in range(len(res.t))]
+    state = {"k": 0, "loop": make_loop()}
+
+    def step():
+        k = state["k"]
+        if k == len(rows):                 # the flight is over: again from the start, reset
+            k = 0
+            state["loop"].reset()
+        pr, vr, ar, yaw, p, v, q = rows[k]
+        state["k"] = k + 1
+        return state["loop"].update(pr, vr, ar, yaw, p, v, step_s, q=q)
+
+    info = {"controller": scen.controller_name, "type": gains["position"]["type"],
+            "vehicle": vehicle, "trajectory": trajectory, "rate_hz": scen.rate_pos_hz,
+            "replayed_steps": len(rows)}
+    return step, info
+
+
+GL_MEMORIES = (50, 100, 200, 400, 800)
+OUSTALOUP_ORDERS = (2, 3, 5, 8)
+
+
+def operator_steps(n: int) -> list[dict]:
+    """The per-step cost of each fractional operator on 3 channels (the controllers' path: one
+    sample of 3 floats in, 3 floats out) against its memory length (GL) or filter order
+    (Oustaloup, ``2 n + 1`` sections), at 100 Hz, order -0.5 (GL) / 0.7 (Oustaloup)."""
+    from companion.core import fractional as fr
+
+    out = []
+    x = [0.1, -0.2, 0.3]
+    for m in GL_MEMORIES:
+        op = fr.GrunwaldLetnikov(-0.5, 0.01, m, 3)
+        out.append({"operator": "gl", "memory": m, **time_calls(lambda: op._push(x), n)})
+    for order in OUSTALOUP_ORDERS:
+        op = fr.Oustaloup(0.7, 0.01, (0.01, 100.0), order, 3)
+        out.append({"operator": "oustaloup", "filter_order": order, "sections": 2 * order + 1,
+                    **time_calls(lambda: op._push(x), n)})
+    return out
+
+
+def bench_step(controllers: list[str] | None = None, n: int = 5000, operators: bool = True) -> dict:
+    """``companion bench step``: per-call cost of one position-loop step for each controller
+    (default: every shipped gain file) and of each fractional operator; with the machine."""
+    names = controllers or shipped_controllers()
+    steps = []
+    for name in names:
+        fn, info = position_step_callable(name)
+        steps.append({**info, **time_calls(fn, n)})
+    out = {"bench": "step", "what": "PositionLoop.update: controller (eqs. 15-18), thrust and "
+                                    "attitude (Fig. 2); not the flight service's whole step",
+           "calls": n, "position_step": steps, "timer_us": time_calls(lambda: None, n)["median_us"],
+           "machine": machine_info()}
+    if operators:
+        out["operators"] = operator_steps(n)
+    return out
+
+
+def format_step(r: dict) -> str:
+    """A human-readable summary of :func:`bench_step`'s result."""
+    m = r["machine"]
+    lines = [f"step bench: {r['what']}; {r['calls']} calls each, microseconds per call "
+             f"(timer {r['timer_us']:.2f} us included)",
+             f"  {'controller':<20}{'type':<14}{'median':>9}{'p99':>9}{'max':>9}"]
+    for s in r["position_step"]:
+        lines.append(f"  {s['controller']:<20}{s['type']:<14}{s['median_us']:>9.1f}"
+                     f"{s['p99_us']:>9.1f}{s['max_us']:>9.1f}")
+    for o in r.get("operators", []):
+        what = f"gl memory {o['memory']}" if o["operator"] == "gl" else \
+            f"oustaloup n={o['filter_order']} ({o['sections']} sections)"
+        lines.append(f"  {what:<34}{o['median_us']:>9.1f}{o['p99_us']:>9.1f}{o['max_us']:>9.1f}")
+    lines.append(f"  machine: {m['cpu']}, {m['cores']} cores ({m['cores_usable']} usable), "
+                 f"{m['machine']}, Python {m['python']}, numpy {m['numpy']}")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------------
+# companion bench: the summary object
+# ------------------------------------------------------------------------------------------------
+
+#: why a key of the summary is null (until the flight's control step is a unit of its own)
+NOT_MEASURED = {
+    "loop_jitter_ms.p99_250hz": "bench fly flies the configured 100 Hz only",
+    "latency_ms.p99": "telemetry-to-setpoint latency needs the flight step's own timestamps; "
+                      "bench fly measures the send only (reported as send_latency_ms)",
+}
+
+
+def _fly_summary(repeat: int) -> tuple[dict | None, str | None]:
+    """``companion bench fly --json`` run in this process (its flights are real time, about two
+    minutes); returns (its JSON object, None) or (None, why not)."""
+    import argparse
+    import importlib
+    import importlib.util
+
+    name = "companion.service.bench_fly"
+    if importlib.util.find_spec(name) is None:
+        return None, f"needs {name}, which this installation does not have"
+    buf = io.StringIO()
+    args = argparse.Namespace(repeat=repeat, duration=None, json=True, seed=0)
+    with contextlib.redirect_stdout(buf):
+        status = importlib.import_module(name).run(args)
+    if status != 0:
+        return None, f"bench fly exited with status {status}"
+    lines = buf.getvalue().strip().splitlines()
+    try:
+        return json.loads(lines[-1]), None
+    except (IndexError, json.JSONDecodeError):
+        return None, "bench fly printed no JSON object"
+
+
+def bench_summary(quick: bool = False, controller: str | None = None) -> dict:
+    """``companion bench [--quick] --json``: the issue's keys, measured here or null with the reason.
+
+    ``control_step_us``: ``PositionLoop.update`` for the flight's default controller (the whole
+    flight step is not a unit yet); ``sim_x_realtime``: the paper scenario; ``plant_x_realtime``:
+    the plant in lockstep; ``loop_jitter_ms.p99_100hz`` (the loop's lateness, p99), ``rss_mb``
+    (peak resident memory of this process, which flies in-process) and ``send_latency_ms`` from
+    ``bench fly``, which ``--quick`` leaves out (under a minute).
+    """
+    why = dict(NOT_MEASURED)
+    name = controller or default_flight_controller() or "fopid-splane"
+    fn, info = position_step_callable(name)
+    step = time_calls(fn, 2000 if quick else 10000)
+    sim = bench_sim(repeat=1 if quick else 3)
+    try:
+        plant = bench_plant(1 if quick else 3)
+        plant_x = plant.get("lockstep_realtime_factor_median")
+    except (RuntimeError, OSError, subprocess.SubprocessError) as e:
+        plant_x = None
+        why["plant_x_realtime"] = f"the plant's bench failed: {e}"
+    jitter_100 = rss = send = None
+    if quick:
+        for k in ("loop_jitter_ms.p99_100hz", "rss_mb", "send_latency_ms"):
+            why[k] = "needs real-time flights (bench fly, about two minutes): left out by --quick"
+    else:
+        fly, fail = _fly_summary(1)
+        if fly is None:
+            for k in ("loop_jitter_ms.p99_100hz", "rss_mb", "send_latency_ms"):
+                why[k] = f"bench fly: {fail}"
+        else:
+            lat = fly.get("latency") or {}
+            jitter_100 = (lat.get("late_ms") or {}).get("p99")
+            send = {k: (lat.get("all") or {}).get(f"{k}_ms") for k in ("median", "p99", "max")}
+            rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # kB on Linux
+            why["rss_mb"] = "peak RSS of this process, which flew companion fly in-process " \
+                            "(the plant is a child process, not counted)"
+    return {
+        "bench": "summary", "quick": quick,
+        "control_step_us": {"median": step["median_us"], "p99": step["p99_us"],
+                            "max": step["max_us"], "what": "PositionLoop.update", **info},
+        "loop_jitter_ms": {"p99_100hz": jitter_100, "p99_250hz": None},
+        "latency_ms": {"p99": None},
+        "send_latency_ms": send,
+        "rss_mb": rss,
+        "sim_x_realtime": sim["realtime_factor"],
+        "plant_x_realtime": plant_x,
+        "why": why,
+        "machine": machine_info(),
+    }
+
+
+def format_summary(r: dict) -> str:
+    """A human-readable summary of :func:`bench_summary`'s result."""
+    def v(x, fmt):
+        return "null" if x is None else format(x, fmt)
+
+    c = r["control_step_us"]
+    lines = [f"control step ({c['what']}, {c['controller']}): median {c['median']:.1f} us, "
+             f"p99 {c['p99']:.1f} us, max {c['max']:.1f} us",
+             f"loop jitter p99: 100 Hz {v(r['loop_jitter_ms']['p99_100hz'], '.3f')} ms, "
+             f"250 Hz {v(r['loop_jitter_ms']['p99_250hz'], '.3f')} ms",
+             f"latency p99 {v(r['latency_ms']['p99'], '.3f')} ms; rss {v(r['rss_mb'], '.1f')} MB",
+             f"simulator {r['sim_x_realtime']:.1f}x real time, plant "
+             f"{v(r['plant_x_realtime'], '.1f')}x real time"]
+    lines += [f"  {k}: {w}" for k, w in r["why"].items()]
+    m = r["machine"]
+    lines.append(f"  machine: {m['cpu']}, {m['cores']} cores ({m['cores_usable']} usable), "
+                 f"{m['machine']}, Python {m['python']}, numpy {m['numpy']}")
+    return "\n".join(lines)
