@@ -197,8 +197,10 @@ class ControllerBase:
         self._terms_f = terms
         if not self._limited:
             return u
-        return [lo if x < lo else (hi if x > hi else x)           # min(max(u, lo), hi), lo < hi
-                for x, lo, hi in zip(u, self._bounds_f[0], self._bounds_f[1])]
+        out = []
+        for x, lo, hi in zip(u, *self._bounds_f):
+            out.append(lo if x < lo else (hi if x > hi else x))    # min(max(u, lo), hi), lo < hi
+        return out
 
     def update(self, error, error_rate, dt_s: float) -> np.ndarray:
         """One control step; returns the output clipped to :attr:`output_limits`, shape (channels,)."""
