@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import inspect
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -363,20 +362,9 @@ class ReplayRun:
     notes: list[str] = field(default_factory=list)
 
 
-def _service_kwargs(cls, clock) -> dict:
-    """``clock=`` if this FlightService takes one (the injected clock; see docs/replay.md)."""
-    try:
-        params = inspect.signature(cls).parameters
-    except (TypeError, ValueError):
-        return {}
-    return {"clock": clock} if "clock" in params else {}
-
-
 def replay(flight, controller: str | None = None, config_file: str | None = None,
            start_s: float | None = None) -> ReplayRun:
     """Replay ``flight`` (a folder, its tlog or a loaded Recording) through the flight service."""
-    import time
-
     from companion.service.service import FlightService
 
     rec = flight if isinstance(flight, Recording) else load_flight(flight)
@@ -388,13 +376,10 @@ def replay(flight, controller: str | None = None, config_file: str | None = None
                           f"the recording's control rate, {1 / tl.step_s:g} Hz (the steps must line up)",
                           cfg.control_rate_hz)
     # The virtual clock starts at a fixed round number, so that the same input gives the same
-    # output bit for bit. Until FlightService takes the injected clock, one of its checks
-    # (_estimate_ok) still compares the real time.monotonic() with sample arrival times: a start
-    # ahead of the real monotonic clock makes those ages negative, so the check passes as it did
-    # when the flight was flown (docs/replay.md). No setpoint depends on the start: the service's
-    # outputs depend on time differences and grid indices only.
+    # output bit for bit. The service reads every time from the injected clock, so the start is
+    # arbitrary: its outputs depend on time differences and grid indices only.
     if start_s is None:
-        start_s = next(10.0 ** e for e in range(6, 12) if 10.0 ** e > 10.0 * (time.monotonic() + 1e3))
+        start_s = 1.0e6
     v0 = float(start_s)
     loop = ReplayTimeLoop(v0, tl)
     link = ReplayLink(tl, loop)
@@ -402,7 +387,7 @@ def replay(flight, controller: str | None = None, config_file: str | None = None
     clock = LoopClock(wall_offset_s=0.0)
     service = FlightService(cfg, link, setup.trajectory, loop_ctl, setup.vehicle.mass_kg,
                             setup.vehicle.g, attitude_loop=att_loop, log=log, say=lambda text: None,
-                            term_names=term_names, **_service_kwargs(FlightService, clock))
+                            term_names=term_names, clock=clock)
     result_box: dict = {}
 
     async def main():
