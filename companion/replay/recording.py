@@ -258,7 +258,8 @@ def timeline(rec: Recording) -> Timeline:
         ev = next((e for e in rec.events if e.get("event") == "phase" and e.get("phase") == "PRESTREAM"), None)
         mono_t0 = float(ev["t_s"]) - float(row_tau[0]) + 0.5 * step if ev else 0.0
     events = [(float(e["t_s"]) - mono_t0, e) for e in rec.events if isinstance(e.get("t_s"), (int, float))
-              and e.get("event") != "failsafe"]
+              and not (e.get("event") == "failsafe" and "t_traj_s" not in e)]
+    # (a failsafe line written before t_traj_s existed has the trajectory time in t_s: skipped)
     # the end of the recording: its last message either way (a tlog cut at a record boundary
     # ends the replay there, even where flight.csv and events.jsonl go on)
     end_tau = max([t[-1].at for t in timed.values() if t] + [rec.messages[-1].t_unix_s + off])

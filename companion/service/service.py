@@ -169,7 +169,9 @@ class FlightService(Sequencer, FailsafeActions):
         record = {"failsafe": verdict.failsafe.value, "detail": verdict.detail,
                   "phase": self.phase.name, "t_s": round(t, 3) if math.isfinite(t) else None}
         self.failsafes.append(record)
-        self.event("failsafe", **record)
+        # the event line keeps the log's own clock stamp in t_s; the trajectory time is t_traj_s
+        self.event("failsafe", **{k: v for k, v in record.items() if k != "t_s"},
+                   t_traj_s=record["t_s"])
         self.say(f"FAILSAFE {verdict.failsafe.value}: {verdict.detail}")
         if self.verdict is None:
             self.verdict = verdict

@@ -936,3 +936,36 @@ async def test_the_failsafe_kind_comes_from_the_exception_type_never_from_its_wo
     assert [f["failsafe"] for f in res.failsafes][:1] == [kind]
     assert res.exit_code == code
     assert (4, 3) in link.modes_asked() and all(all_finite(f) for _, f in link.sent)
+
+
+@on_virtual_time
+async def test_a_failsafe_event_keeps_the_logs_clock_stamp_and_names_the_trajectory_time_apart():
+    # GIVEN a flight whose events are captured as the service hands them to the event log
+    class Events:
+        def __init__(self):
+            self.items = []
+
+        def write(self, kind, **fields):
+            self.items.append((kind, fields))
+
+    class Log:
+        def __init__(self):
+            self.events = Events()
+            self.csv = type("Csv", (), {"write_row": lambda self, row: None})()
+            self.dir = None
+
+    link = FakeLink()
+    cfg = settings()
+    ctl = RecordingController(cfg.step_s)
+    loop = PositionLoop(ctl, 1.4, 9.81, math.radians(35), 1.0, 30.0)
+    log = Log()
+    svc = FlightService(cfg, link, LineTrajectory(3.0), loop, 1.4, 9.81, log=log,
+                        term_names=("p", "i", "d"))
+    once_tracking(svc, link, 0.3, lambda lk: setattr(lk, "position_on", False))
+    # WHEN a failsafe is raised mid-trajectory
+    res = await fly(svc, link)
+    # THEN its event line leaves t_s to the log's own clock stamp and carries t_traj_s
+    assert res.failsafes[0]["failsafe"] == "stale_telemetry"
+    lines = [f for kind, f in log.events.items if kind == "failsafe"]
+    assert lines and all("t_s" not in f for f in lines)
+    assert lines[0]["t_traj_s"] == res.failsafes[0]["t_s"] and lines[0]["t_traj_s"] > 0.3
