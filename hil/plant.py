@@ -250,6 +250,10 @@ class Plant:
         self.est_q = np.array(x[6:10])
         self.est_yaw = quat.yaw_of(self.est_q)
 
+    def reset_estimate(self) -> None:
+        """Restart the onboard estimate at the current true state (after the state was set)."""
+        self._update_estimate()
+
     @property
     def on_ground(self) -> bool:
         return self.x[17] > 0.5
