@@ -34,7 +34,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.core.position_loop import bodyz_to_attitude, limit_tilt
 
 # Normalised torque 1.0 -> angular acceleration (rad/s^2). With PX4's MC_ROLLRATE_P = 0.15 this
 # is a rate-loop crossover near 15 rad/s, which is what PX4's defaults give an x500-size vehicle.
@@ -43,6 +42,86 @@ _AUTH = tuple(float(v) for v in TORQUE_AUTHORITY_RAD_S2)
 RATE_INTEGRATOR_LIMIT = 0.3          # PX4 MC_RR_INT_LIM (normalised torque)
 THR_XY_MARGIN = 0.3                  # PX4 MPC_THR_XY_MARG
 G = 9.80665                          # PX4 CONSTANTS_ONE_G (the controller's gravity)
+
+
+# ----------------------------------------------------------------------------------------------
+# PX4's position-control geometry (mc_pos_control/PositionControl/ControlMath.cpp), ported here so
+# that the code playing PX4 shares none of its geometry with the companion it is checking.
+
+_FLT_EPSILON = 1.1920929e-07
+
+
+def limit_tilt_px4(bz_x: float, bz_y: float, bz_z: float, max_angle_rad: float) -> tuple[float, float, float]:
+    """``ControlMath::limitTilt(body_unit, world_unit = (0, 0, 1), max_angle)``: the unit body z
+    axis rotated towards NED down, in the plane it spans with it, until at most ``max_angle_rad``
+    from it. PX4 rebuilds the vector in every case (cos(angle) down + sin(angle) along the
+    horizontal rejection); a vector with no horizontal part (straight up or down) is tilted
+    towards +x, as PX4 does (``rejection(0) = 1``)."""
+    dot = bz_z
+    angle = math.acos(min(max(dot, -1.0), 1.0))
+    angle = min(angle, max_angle_rad)
+    rx, ry, rz = bz_x, bz_y, bz_z - dot            # rejection = body - (body . world) world
+    if rx * rx + ry * ry + rz * rz < _FLT_EPSILON:
+        rx = 1.0
+    n = math.sqrt(rx * rx + ry * ry + rz * rz)
+    s, c = math.sin(angle) / n, math.cos(angle)
+    return s * rx, s * ry, c + s * rz
+
+
+def _quat_from_dcm(r) -> tuple[float, float, float, float]:
+    """PX4 matrix ``Quaternion(const Dcm &R)``: the four-branch conversion on the largest of the
+    trace and the diagonal (not made canonical; the attitude controller does that)."""
+    t = r[0][0] + r[1][1] + r[2][2]
+    if t > 0.0:
+        t = math.sqrt(1.0 + t)
+        w = 0.5 * t
+        t = 0.5 / t
+        return w, (r[2][1] - r[1][2]) * t, (r[0][2] - r[2][0]) * t, (r[1][0] - r[0][1]) * t
+    if r[0][0] > r[1][1] and r[0][0] > r[2][2]:
+        t = math.sqrt(1.0 + r[0][0] - r[1][1] - r[2][2])
+        x = 0.5 * t
+        t = 0.5 / t
+        return (r[2][1] - r[1][2]) * t, x, (r[1][0] + r[0][1]) * t, (r[0][2] + r[2][0]) * t
+    if r[1][1] > r[2][2]:
+        t = math.sqrt(1.0 - r[0][0] + r[1][1] - r[2][2])
+        y = 0.5 * t
+        t = 0.5 / t
+        return (r[0][2] - r[2][0]) * t, (r[1][0] + r[0][1]) * t, y, (r[2][1] + r[1][2]) * t
+    t = math.sqrt(1.0 - r[0][0] - r[1][1] + r[2][2])
+    z = 0.5 * t
+    t = 0.5 / t
+    return (r[1][0] - r[0][1]) * t, (r[0][2] + r[2][0]) * t, (r[2][1] + r[1][2]) * t, z
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _unit(a):
+    n = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    return (a[0] / n, a[1] / n, a[2] / n)
+
+
+def bodyz_to_attitude_px4(bz_x: float, bz_y: float, bz_z: float, yaw_sp: float) -> np.ndarray:
+    """``ControlMath::bodyzToAttitude(body_z, yaw_sp)``: the attitude [w, x, y, z] whose body z
+    axis is ``body_z`` (normalised; a zero vector counts as level) and whose body x axis is
+    ``y_C x body_z`` with ``y_C = (-sin yaw, cos yaw, 0)`` (the yaw direction turned by +90 deg),
+    flipped when upside down (nose kept to the front), and pointing down when the thrust lies in
+    the horizontal plane; body y = body z x body x; R = [x y z] as columns."""
+    body_z = (bz_x, bz_y, bz_z)
+    if bz_x * bz_x + bz_y * bz_y + bz_z * bz_z < _FLT_EPSILON:
+        body_z = (bz_x, bz_y, 1.0)
+    body_z = _unit(body_z)
+    y_c = (-math.sin(yaw_sp), math.cos(yaw_sp), 0.0)
+    body_x = _cross(y_c, body_z)
+    if body_z[2] < 0.0:
+        body_x = (-body_x[0], -body_x[1], -body_x[2])
+    if abs(body_z[2]) < 0.000001:
+        body_x = (0.0, 0.0, 1.0)
+    body_x = _unit(body_x)
+    body_y = _cross(body_z, body_x)
+    r = [[body_x[i], body_y[i], body_z[i]] for i in range(3)]
+    return np.array(_quat_from_dcm(r))
 
 
 def available_angular_accel_rad_s2(vehicle, allocation: np.ndarray) -> np.ndarray:
@@ -188,7 +267,7 @@ class PositionControl:
         bz = np.array([-acc[0], -acc[1], -z_specific_force])
         n = float(np.linalg.norm(bz))
         bz = bz / n if n > 1e-9 else np.array([0.0, 0.0, 1.0])
-        bx, by, bzz, _ = limit_tilt(bz[0], bz[1], bz[2], g.tilt_max_rad)
+        bx, by, bzz = limit_tilt_px4(bz[0], bz[1], bz[2], g.tilt_max_rad)
         bz = np.array([bx, by, bzz])
         thrust_ned_z = acc[2] * (g.thr_hover / G) - g.thr_hover
         cos_ned_body = max(bz[2], 1e-3)
@@ -351,7 +430,7 @@ class Cascade:
         yaw = yaw_sp if math.isfinite(yaw_sp) else yaw_now
         n = float(np.linalg.norm(thr))
         bz = -thr / n if n > 1e-9 else np.array([0.0, 0.0, 1.0])
-        self.q_d = bodyz_to_attitude(bz[0], bz[1], bz[2], yaw)
+        self.q_d = bodyz_to_attitude_px4(bz[0], bz[1], bz[2], yaw)
         self.thrust_norm = n
         self.yawspeed_ff = yawspeed_sp
         self.level = "attitude"

@@ -105,3 +105,40 @@ def test_with_full_yaw_weight_the_rate_setpoint_is_p_times_the_cores_error_vecto
         q_d = quat.qnormalize(q + 0.2 * rng.normal(size=4))
         expected = np.clip(gains.att_p * quat.error_vector(q_d, q), -gains.rate_max, gains.rate_max)
         assert np.allclose(att.update(q, q_d, NAN), expected, atol=1e-9)
+
+
+# -- PX4's ControlMath geometry, ported into hil/ (not the companion's own) ----------------------
+from hil.px4_control import bodyz_to_attitude_px4, limit_tilt_px4  # noqa: E402
+
+
+@pytest.mark.parametrize("bz,yaw", [((0.0, 0.0, 1.0), 0.0), ((0.0, 0.0, 1.0), 2.5), ((0.3, -0.2, 0.9), 0.7),
+                                    ((-0.5, 0.4, 0.3), -2.9), ((0.1, 0.2, -0.9), 1.0)])
+def test_bodyz_to_attitude_puts_body_z_on_the_vector_and_the_nose_on_the_yaw(bz, yaw):
+    q = bodyz_to_attitude_px4(*bz, yaw)
+    assert np.linalg.norm(q) == pytest.approx(1.0)
+    r = quat.to_rotation_matrix(q)
+    assert np.allclose(r[:, 2], np.array(bz) / np.linalg.norm(bz), atol=1e-12)
+    # body x lies in the vertical plane of the yaw direction (y_C is orthogonal to it)
+    assert abs(r[:, 0] @ np.array([-math.sin(yaw), math.cos(yaw), 0.0])) < 1e-12
+    # the nose to the front, upside down too (PX4 flips body x when body z points up)
+    assert r[:, 0] @ np.array([math.cos(yaw), math.sin(yaw), 0.0]) > 0.0
+
+
+def test_bodyz_to_attitude_of_a_level_body_z_is_the_yaw_rotation_and_zero_is_level():
+    q = bodyz_to_attitude_px4(0.0, 0.0, 1.0, 0.8)
+    assert abs(float(np.dot(q, quat.from_euler(0.0, 0.0, 0.8)))) == pytest.approx(1.0)
+    q0 = bodyz_to_attitude_px4(0.0, 0.0, 0.0, 0.0)
+    assert np.allclose(np.abs(q0), [1.0, 0.0, 0.0, 0.0])
+
+
+def test_limit_tilt_clips_the_angle_keeps_the_direction_and_tilts_straight_up_towards_x():
+    lim = math.radians(35.0)
+    inside = (0.2, -0.1, math.sqrt(1 - 0.05))
+    assert np.allclose(limit_tilt_px4(*inside, lim), inside, atol=1e-12)
+    far = np.array([0.8, 0.6, 0.0])
+    out = np.array(limit_tilt_px4(*far, lim))
+    assert math.acos(out[2]) == pytest.approx(lim)
+    assert out[1] / out[0] == pytest.approx(0.75)
+    # PX4: no horizontal part to keep -> the rejection is +x
+    up = np.array(limit_tilt_px4(0.0, 0.0, -1.0, lim))
+    assert np.allclose(up, [math.sin(lim), 0.0, math.cos(lim)], atol=1e-12)
