@@ -462,6 +462,8 @@ VEHICLE_SCHEMA: dict = {
                          doc="[K1, K2, K3] translational drag, N s/m (earth frame)"),
     "drag_angular": Field(list, length=3, item=Field(float, min=0.0, max=100.0),
                           doc="[K4, K5, K6] rotational drag, N m s (body frame)"),
+    "thrust_model": Field(str, choices=("rotor_speed_squared", "linear"), default=None,
+                          doc="T_i = b w_i^2 (default), or linear in the motor command (PX4 SIH)"),
     "notes": Field(str, default=None, doc="free text: where the values come from"),
 }
 

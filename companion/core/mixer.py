@@ -26,6 +26,9 @@ u3 = a b (w1^2 - w2^2 + w3^2 - w4^2), u4 = d (w1^2 + w2^2 - w3^2 - w4^2).
 Both matrices are built from the same geometry rule (thrust b w^2 upward at (x_i, y_i):
 tau_x = -y_i T_i, tau_y = x_i T_i, tau_z = s_i d w_i^2); tests check the "+" one equals eq. 8.
 
+With ``thrust_model: linear`` (vehicle.py) the same matrix multiplies ``w_max w_i`` instead of
+``w_i^2`` (thrust linear in the motor command ``w_i / w_max``); the limits and the inverse follow.
+
 Inverse mixing (:meth:`Mixer.rotor_speeds`) solves eq. 8 for the squared speeds and, when they do
 not fit in ``[w_min^2, w_max^2]``, gives priority roll/pitch > thrust > yaw (PX4's multicopter
 mixer with airmode off): roll/pitch torques are kept (scaled down only if even they alone do not
@@ -73,8 +76,10 @@ class Mixer:
         self._col_t = tuple(float(inv[i, 0]) for i in range(4))
         self._col_rp = tuple((float(inv[i, 1]), float(inv[i, 2])) for i in range(4))
         self._col_y = tuple(float(inv[i, 3]) for i in range(4))
-        self._lo = params.rotor_min_rad_s ** 2
-        self._hi = params.rotor_max_rad_s ** 2
+        self._linear = params.linear_thrust
+        self._wmax = params.rotor_max_rad_s
+        self._lo = params.rotor_effect(params.rotor_min_rad_s)
+        self._hi = params.rotor_effect(params.rotor_max_rad_s)
         self.last_saturated = False
 
     # -- squared speeds -> forces --------------------------------------------------------------
@@ -83,7 +88,7 @@ class Mixer:
         w = np.asarray(rotor_speeds, dtype=float)
         if w.shape != (4,):
             raise ValueError(f"rotor_speeds has shape (4,), got {w.shape}")
-        u = self.matrix @ (w * w)
+        u = self.matrix @ (self._wmax * w if self._linear else w * w)
         return float(u[0]), u[1:].copy()
 
     # -- forces -> rotor speeds ----------------------------------------------------------------
@@ -143,9 +148,10 @@ class Mixer:
             k = max(0.0, k)
             saturated = True
         out = []
+        wmax = self._wmax if self._linear else 0.0
         for i in range(4):
             s = base[i] + k * yaw[i]
             s = lo if s < lo else (hi if s > hi else s)
-            out.append(math.sqrt(s))
+            out.append(s / wmax if wmax else math.sqrt(s))
         self.last_saturated = saturated
         return out[0], out[1], out[2], out[3]

@@ -1,5 +1,6 @@
 """Rigid-body quadrotor: the paper's eq. 7 as the notes correct it, in NED earth / FRD body, with
-the rotor forces of eq. 8, first-order motor lag, linear drag, wind and a ground plane.
+the rotor forces of eq. 8 (or, with ``thrust_model: linear``, thrust linear in the motor command
+as PX4's SIH has it), first-order motor lag, linear drag, wind and a ground plane.
 
     m a     = R(q) [0, 0, -u1] + m g e_z - diag(K1, K2, K3) v + F_wind        (NED, eq. 7)
     I w_dot = tau - w x (I w) - diag(K4, K5, K6) w + tau_dist                   (FRD, eq. 7)
@@ -90,6 +91,18 @@ class Quadrotor:
                     y1 * s1 + y2 * s2 + y3 * s3 + y4 * s4 + by,
                     z1 * s1 + z2 * s2 + z3 * s3 + z4 * s4 + bz)
 
+        if self.params.linear_thrust:
+            # thrust and torque linear in the command (vehicle.py): eq. 8's matrix on w_max w_i
+            wm = self._wmax
+            t1, t2, t3, t4, x1, x2, x3, x4, y1, y2, y3, y4, z1, z2, z3, z4 = (
+                wm * v for v in (t1, t2, t3, t4, x1, x2, x3, x4, y1, y2, y3, y4, z1, z2, z3, z4))
+
+            def stage(r1, r2, r3, r4, awx, awy, awz, bx, by, bz):   # noqa: F811 (the linear twin)
+                return (t1 * r1 + t2 * r2 + t3 * r3 + t4 * r4, awx, awy, awz,
+                        x1 * r1 + x2 * r2 + x3 * r3 + x4 * r4 + bx,
+                        y1 * r1 + y2 * r2 + y3 * r3 + y4 * r4 + by,
+                        z1 * r1 + z2 * r2 + z3 * r3 + z4 * r4 + bz)
+
         k1, k2, k3 = self._k1 * m_inv, self._k2 * m_inv, self._k3 * m_inv
         cx, cy, cz = (iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz
         k4, k5, k6 = self._k4 / ix, self._k5 / iy, self._k6 / iz
@@ -149,7 +162,8 @@ class Quadrotor:
 
     # -- forces ----------------------------------------------------------------------------------
     def _forces(self, r1: float, r2: float, r3: float, r4: float):
-        s1, s2, s3, s4 = r1 * r1, r2 * r2, r3 * r3, r4 * r4
+        e = self.params.rotor_effect
+        s1, s2, s3, s4 = e(r1), e(r2), e(r3), e(r4)
         m0, m1, m2, m3 = self._mix
         return (m0[0] * s1 + m0[1] * s2 + m0[2] * s3 + m0[3] * s4,
                 m1[0] * s1 + m1[1] * s2 + m1[2] * s3 + m1[3] * s4,

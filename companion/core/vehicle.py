@@ -32,7 +32,24 @@ drag_linear             [K1, K2, K3] N s/m            3 numbers, each >= 0 (eart
 drag_angular            [K4, K5, K6] N m s            3 numbers, each >= 0 (body frame, eq. 7)
 ======================  ============================  ==========================================
 
-and the vehicle must be able to hover: ``max_thrust_n > mass_kg * g``.
+and one optional key:
+
+======================  ============================  ==========================================
+thrust_model            string                        "rotor_speed_squared" (default): T_i =
+                                                      b w_i^2, Q_i = d w_i^2 (eq. 8); "linear":
+                                                      thrust and torque linear in the motor
+                                                      command (PX4 SIH: T_i = T_max u_i), with
+                                                      u_i = w_i / rotor_max_rad_s, so
+                                                      T_i = b w_max w_i, Q_i = d w_max w_i
+======================  ============================  ==========================================
+
+Under ``linear`` the rotor "speed" is the motor command scaled by ``rotor_max_rad_s`` (a nominal
+full-command speed: SIH models no rotor speed), so ``b w_max^2`` is still the per-rotor thrust at
+full command (SIH_T_MAX), ``d w_max^2`` the reaction torque there (SIH_Q_MAX), and the motor lag
+``motor_tau_s`` acts on the command (SIH_T_TAU). ``rotor_effect`` maps a speed to what eq. 8
+multiplies (w^2, or w_max w); every derived quantity below goes through it.
+
+The vehicle must be able to hover: ``max_thrust_n > mass_kg * g``.
 """
 from __future__ import annotations
 
@@ -43,8 +60,10 @@ from typing import Any, Mapping
 import numpy as np
 
 LAYOUTS = ("+", "x")
+THRUST_MODELS = ("rotor_speed_squared", "linear")
 
 _VECTOR_FIELDS = ("inertia", "drag_linear", "drag_angular")
+_OPTIONAL_FIELDS = {"thrust_model": "rotor_speed_squared"}     # key -> default
 
 
 def _vec3(name: str, value: Any, minimum: float, strict: bool) -> np.ndarray:
@@ -93,10 +112,13 @@ class VehicleParams:
     motor_tau_s: float
     drag_linear: np.ndarray
     drag_angular: np.ndarray
+    thrust_model: str = "rotor_speed_squared"
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"name: a non-empty string, got {self.name!r}")
+        if self.thrust_model not in THRUST_MODELS:
+            raise ValueError(f"thrust_model: one of {', '.join(THRUST_MODELS)}, got {self.thrust_model!r}")
         if self.layout not in LAYOUTS:
             raise ValueError(f"layout: one of '+', 'x', got {self.layout!r}")
         s = object.__setattr__
@@ -131,14 +153,27 @@ class VehicleParams:
         return self.mass_kg * self.g
 
     @property
+    def linear_thrust(self) -> bool:
+        """True for ``thrust_model: linear``."""
+        return self.thrust_model == "linear"
+
+    def rotor_effect(self, w: float) -> float:
+        """What eq. 8's matrix multiplies for one rotor: w^2, or w_max w under ``linear``."""
+        return self.rotor_max_rad_s * w if self.thrust_model == "linear" else w * w
+
+    def rotor_speed_of_effect(self, s: float) -> float:
+        """Inverse of :meth:`rotor_effect` (s >= 0)."""
+        return s / self.rotor_max_rad_s if self.thrust_model == "linear" else math.sqrt(s)
+
+    @property
     def max_thrust_n(self) -> float:
         """Collective thrust at full rotor speed, 4 b w_max^2 (N): thrust_norm = 1."""
         return 4.0 * self.thrust_coeff * self.rotor_max_rad_s ** 2
 
     @property
     def min_thrust_n(self) -> float:
-        """Collective thrust at idle rotor speed, 4 b w_min^2 (N)."""
-        return 4.0 * self.thrust_coeff * self.rotor_min_rad_s ** 2
+        """Collective thrust at idle rotor speed, 4 b effect(w_min) (N)."""
+        return 4.0 * self.thrust_coeff * self.rotor_effect(self.rotor_min_rad_s)
 
     @property
     def hover_thrust_norm(self) -> float:
@@ -152,8 +187,9 @@ class VehicleParams:
 
     @property
     def hover_rotor_speed_rad_s(self) -> float:
-        """Rotor speed at which four rotors carry the weight: sqrt(m g / (4 b))."""
-        return math.sqrt(self.weight_n / (4.0 * self.thrust_coeff))
+        """Rotor speed at which four rotors carry the weight: sqrt(m g / (4 b)) (``linear``:
+        m g / (4 b w_max))."""
+        return self.rotor_speed_of_effect(self.weight_n / (4.0 * self.thrust_coeff))
 
     def thrust_n_from_norm(self, thrust_norm: float) -> float:
         """The linear thrust map: thrust_norm * max_thrust_n (N)."""
@@ -166,30 +202,44 @@ class VehicleParams:
     # -- construction ---------------------------------------------------------------------------
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
-        """The YAML keys of a vehicle file (all required), in declaration order."""
-        return tuple(f.name for f in fields(cls))
+        """The required YAML keys of a vehicle file, in declaration order."""
+        return tuple(f.name for f in fields(cls) if f.name not in _OPTIONAL_FIELDS)
+
+    @classmethod
+    def optional_field_names(cls) -> tuple[str, ...]:
+        """The optional YAML keys (absent or null: the default)."""
+        return tuple(_OPTIONAL_FIELDS)
 
     @classmethod
     def from_mapping(cls, d: Mapping[str, Any]) -> "VehicleParams":
-        """Build from a vehicle-file mapping: exactly the field names, plus optional ``notes``.
+        """Build from a vehicle-file mapping: exactly the required field names, the optional
+        ones (absent or null: their default), plus optional ``notes``.
 
         Raises ``ValueError`` naming the key for a missing or unknown key or a bad value.
         """
         names = cls.field_names()
-        unknown = [k for k in d if k not in names and k != "notes"]
+        optional = cls.optional_field_names()
+        unknown = [k for k in d if k not in names and k not in optional and k != "notes"]
         if unknown:
-            raise ValueError(f"{unknown[0]}: not a known key; allowed: {', '.join(names)}, notes")
+            raise ValueError(f"{unknown[0]}: not a known key; allowed: {', '.join(names + optional)}, notes")
         missing = [k for k in names if k not in d]
         if missing:
             raise ValueError(f"{missing[0]}: required key is missing")
-        return cls(**{k: d[k] for k in names})
+        kw = {k: d[k] for k in names}
+        kw.update({k: d[k] for k in optional if d.get(k) is not None})
+        return cls(**kw)
 
     def to_mapping(self) -> dict[str, Any]:
-        """The inverse of :meth:`from_mapping` (plain floats and lists; for logs and metadata)."""
+        """The inverse of :meth:`from_mapping` (plain floats and lists; for logs and metadata).
+        An optional key at its default is left out, so the paper's and the Z410's mappings (and
+        what is recorded of them) are unchanged."""
         out: dict[str, Any] = {}
         for k in self.field_names():
             v = getattr(self, k)
             out[k] = [float(x) for x in v] if k in _VECTOR_FIELDS else v
+        for k, default in _OPTIONAL_FIELDS.items():
+            if getattr(self, k) != default:
+                out[k] = getattr(self, k)
         return out
 
     # frozen dataclass with array fields: compare and hash by value

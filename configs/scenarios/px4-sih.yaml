@@ -1,0 +1,32 @@
+# PX4 SITL with its SIH quadrotor, as in the recorded reference flights (../shared/reference/px4-sih/:
+# PX4-Autopilot a70a5583931d, airframe 10040 sihsim_quadx, parameters reset, COM_OBL_RC_ACT = 5).
+# The vehicle is SIH's (configs/vehicles/sih.yaml); the parameters below are the reference's where
+# they differ from the plant's PX4 defaults (hil/params.py), every value from its params.txt.
+# MPC_THR_HOVER is left to the plant (the vehicle's true 0.490): PX4 runs its hover-thrust
+# estimator (MPC_USE_HTE 1), which converges there within seconds of takeoff.
+notes: "PX4 SITL SIH quadx (the px4-sih reference): SIH vehicle, the airframe's gains"
+vehicle: sih
+autopilot: px4
+seed: 0
+home: {lat_deg: 47.397743, lon_deg: 8.545594, alt_m: 489.4}   # SIH_LOC_LAT0 / LON0 / H0
+params:
+  MC_ROLL_P: 4.0             # this airframe's, not PX4's generic 6.5
+  MC_PITCH_P: 4.0
+  MC_YAW_P: 2.8
+  MC_YAW_WEIGHT: 0.4
+  MC_ROLLRATE_P: 0.15
+  MC_ROLLRATE_I: 0.2
+  MC_ROLLRATE_D: 0.003
+  MC_PITCHRATE_P: 0.15
+  MC_PITCHRATE_I: 0.2
+  MC_PITCHRATE_D: 0.003
+  MC_YAWRATE_P: 0.2
+  MC_YAWRATE_I: 0.1
+  MC_YAWRATE_D: 0.0
+  MC_ROLLRATE_MAX: 220.0
+  MC_PITCHRATE_MAX: 220.0
+  MC_YAWRATE_MAX: 200.0
+  MPC_TILTMAX_AIR: 45.0
+  MPC_THR_MIN: 0.12
+  COM_OF_LOSS_T: 1.0
+  COM_OBL_RC_ACT: 5          # the only parameter changed from PX4's defaults (no RC in SITL)
