@@ -17,8 +17,10 @@ autopilot's supervisor (failsafes, land detector) and its position (100 Hz) and 
 loops run, with the disturbance's wind force and control noise sampled; the rate loop and the mixer
 run every step; the model takes one RK4 step; telemetry due is encoded and queued on the downlink.
 
-The onboard estimator is ideal (the autopilot controls on the true state, as a well-tuned EKF
-nearly does); the scenario's sensor noise is added to what is sent to the companion.
+The onboard estimate is the truth, or, with the scenario's ``estimator`` on (``default`` and
+``px4-sih``), the truth plus an EKF2-like slow wander of the position (:mod:`hil.estimator`): the
+onboard cascade and the telemetry both see that estimate, the truth CSV keeps the truth. The
+scenario's sensor noise is added on top of what is sent to the companion.
 """
 from __future__ import annotations
 
@@ -31,6 +33,7 @@ from companion.core import quaternion as quat
 from companion.core.mixer import Mixer
 from companion.core.quadrotor import Quadrotor
 from hil.battery import Battery
+from hil.estimator import Estimator
 from hil.link import FaultyLink, LinkFaults
 from hil.params import ARDUPILOT_PARAMS, PX4_PARAMS, ParamTable
 from hil.px4_control import Cascade, authority_warning
@@ -88,7 +91,7 @@ class Plant:
         self._ctrl_ticks = 0
 
         ss = np.random.SeedSequence(self.seed)
-        up_ss, down_ss, sensor_ss, dist_ss = ss.spawn(4)
+        up_ss, down_ss, sensor_ss, dist_ss, est_ss = ss.spawn(5)
         dist_seed = int(dist_ss.generate_state(1, dtype=np.uint32)[0])
         self.disturbance = load_disturbance(scenario["disturbance"], seed=dist_seed)
 
@@ -134,6 +137,7 @@ class Plant:
         self.est_v_dot = np.zeros(3)
         self.wind_n = np.zeros(3)
         self._torque_noise = (0.0, 0.0, 0.0)
+        self.estimator = Estimator(scenario["estimator"], np.random.default_rng(est_ss))
         self._update_estimate()
 
         self.battery = Battery(scenario["battery"], self.vehicle.weight_n)
@@ -166,6 +170,7 @@ class Plant:
                 "scenario": scenario.get("file", ""), "seed": self.seed, "autopilot": autopilot,
                 "vehicle": self.vehicle.name, "physics_hz": self.physics_hz,
                 "disturbance": self.disturbance.describe(), "hover_thrust_norm": self.vehicle.hover_thrust_norm,
+                "estimator": self.estimator.enabled,
                 "warnings": [w for w in (self.authority_warning,) if w],
             })
         self.messages_in = 0
@@ -245,13 +250,20 @@ class Plant:
     # ==================================================================================== physics
     def _update_estimate(self) -> None:
         x = self.x
-        self.est_p = np.array(x[0:3])
-        self.est_v = np.array(x[3:6])
+        est = self.estimator
+        if est.enabled:
+            ep, ev = est.error_p, est.error_v
+            self.est_p = np.array((x[0] + ep[0], x[1] + ep[1], x[2] + ep[2]))
+            self.est_v = np.array((x[3] + ev[0], x[4] + ev[1], x[5] + ev[2]))
+        else:
+            self.est_p = np.array(x[0:3])
+            self.est_v = np.array(x[3:6])
         self.est_q = np.array(x[6:10])
         self.est_yaw = quat.yaw_of(self.est_q)
 
     def reset_estimate(self) -> None:
         """Restart the onboard estimate at the current true state (after the state was set)."""
+        self.estimator.reset()
         self._update_estimate()
 
     @property
@@ -294,6 +306,7 @@ class Plant:
 
     def _control_tick(self) -> None:
         t, dt = self.t_s, self.ctrl_dt_s
+        self.estimator.update(t, dt)
         self._update_estimate()
         self.est_v_dot = 0.7 * self.est_v_dot + 0.3 * (self.est_v - self._v_prev) / dt
         self._v_prev = self.est_v

@@ -159,13 +159,20 @@ class Telemetry:
         if self._sample_t == t and self._sample is not None:
             return self._sample
         x = plant.x
+        if plant.estimator.enabled:
+            # the autopilot's estimate (hil/estimator.py): the truth plus its error now
+            ep, ev = plant.estimator.error_p, plant.estimator.error_v
+            p0 = (x[0] + ep[0], x[1] + ep[1], x[2] + ep[2])
+            v0 = (x[3] + ev[0], x[4] + ev[1], x[5] + ev[2])
+        else:
+            p0, v0 = tuple(x[0:3]), tuple(x[3:6])
         if not self._noisy:
             # plain tuples: every builder indexes them, and this runs ~300 times a second
             self._sample_t = t
-            self._sample = (tuple(x[0:3]), tuple(x[3:6]), tuple(x[6:10]), tuple(x[10:13]))
+            self._sample = (p0, v0, tuple(x[6:10]), tuple(x[10:13]))
             return self._sample
-        p = np.array(x[0:3])
-        v = np.array(x[3:6])
+        p = np.array(p0)
+        v = np.array(v0)
         q = np.array(x[6:10])
         w = np.array(x[10:13])
         n = self.noise

@@ -9,6 +9,9 @@ vehicle: sih
 autopilot: px4
 seed: 0
 home: {lat_deg: 47.397743, lon_deg: 8.545594, alt_m: 489.4}   # SIH_LOC_LAT0 / LON0 / H0
+# EKF2's estimate between SIH's truth and everything that reads the position (hil/estimator.py);
+# the schema's defaults are matched to this reference's estimate-minus-truth.
+estimator: {enabled: true}
 params:
   MC_ROLL_P: 4.0             # this airframe's, not PX4's generic 6.5
   MC_PITCH_P: 4.0

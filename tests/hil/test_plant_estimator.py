@@ -1,0 +1,92 @@
+"""The plant's EKF2-like position estimate (hil/estimator.py): a slow wander of the reference's
+size and character between the truth and what the autopilot flies on and reports, seeded; off,
+the estimate is the truth; the truth CSV keeps the truth."""
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from companion.fidelity_stats import correlation_time_s, share_above_hz
+from hil.plant import Plant
+from hil.scenario import check_scenario, load_scenario
+from pymavlink.dialects.v20 import common as mavlink
+
+# the px4-sih reference's estimate-minus-truth (spiral-attitude): std and correlation time per axis
+REF_STD_M = (0.107, 0.196, 0.304)
+REF_TAU_S = (4.8, 4.16, 7.98)
+
+
+def _hover(scenario: dict, seconds: float, seed: int = 0, truth_csv=None):
+    plant = Plant(scenario, seed=seed, truth_csv=truth_csv)
+    gcs = mavlink.MAVLink(None, srcSystem=1, srcComponent=195)
+    for cmd, params in ((400, (1, 0, 0, 0, 0, 0, 0)), (22, (0, 0, 0, 0, float("nan"), float("nan"), float("nan")))):
+        plant.feed(gcs.command_long_encode(1, 1, cmd, 0, *params).pack(gcs))
+        plant.step(10)
+    rows = []
+    for _ in range(int(seconds / 0.02)):
+        plant.step(20)
+        plant.take_output()
+        sent_p = plant.telemetry._measured()[0]              # the position telemetry carries
+        rows.append((plant.t_s, *plant.x[0:3], *sent_p))
+    plant.close()
+    return plant, np.array(rows)
+
+
+def test_the_estimate_wanders_like_ekf2s_in_size_and_character():
+    # GIVEN the px4-sih scenario WHEN it hovers for 70 s, over 5 seeds
+    stats = []
+    for seed in range(5):
+        _, a = _hover(load_scenario("px4-sih"), 70.0, seed=seed)
+        air = a[a[:, 0] > 10.0]
+        err = air[:, 4:7] - air[:, 1:4]
+        stats.append([[err[:, i].std(), correlation_time_s(err[:, i], 0.02), share_above_hz(err[:, i], 0.02)]
+                      for i in range(3)])
+    med = np.median(np.array(stats), axis=0)
+    for i in range(3):
+        std, tau, share = med[i]
+        # THEN std within 30 % and correlation time within 50 % of the reference's, a slow wander
+        assert abs(std - REF_STD_M[i]) <= 0.3 * REF_STD_M[i], (i, std)
+        assert abs(tau - REF_TAU_S[i]) <= 0.5 * REF_TAU_S[i], (i, tau)
+        assert share < 0.03, (i, share)
+
+
+def test_the_estimate_is_what_telemetry_sends_and_the_truth_csv_keeps_the_truth(tmp_path):
+    path = tmp_path / "truth.csv"
+    plant, a = _hover(load_scenario("px4-sih"), 15.0, truth_csv=str(path))
+    assert np.abs(a[:, 4:7] - a[:, 1:4]).max() > 0.02                 # the estimate is not the truth
+    # what the companion is sent is the onboard estimate: truth plus the estimator's error
+    assert np.allclose(a[-1, 4:7], np.array(plant.x[0:3]) + np.array(plant.estimator.error_p), atol=1e-12)
+    assert np.abs(plant.est_p - a[-1, 4:7]).max() < 0.01              # the cascade's, 4 ms older
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    states = [r for r in rows if r["kind"] == "state"]
+    t = np.array([float(r["t_s"]) for r in states])
+    z = np.array([float(r["p_d"]) for r in states])
+    # the CSV's z at the sampled times is the truth, not the estimate
+    z_truth = np.interp(t, a[:, 0], a[:, 3])
+    z_est = np.interp(t, a[:, 0], a[:, 6])
+    late = t > 5.0
+    assert np.abs(z[late] - z_truth[late]).max() < 0.01
+    assert np.abs(z[late] - z_est[late]).max() > 0.02
+    assert '"estimator": true' in rows[0]["detail"]
+
+
+def test_the_estimate_is_seeded_and_off_is_the_truth():
+    sc = load_scenario("px4-sih")
+    _, a = _hover(sc, 5.0, seed=3)
+    _, b = _hover(sc, 5.0, seed=3)
+    assert np.array_equal(a, b)
+    _, c = _hover(sc, 5.0, seed=4)
+    assert not np.array_equal(a[:, 4:7], c[:, 4:7])
+    off = check_scenario({"vehicle": "sih", "estimator": {"enabled": False}}, "<test>")
+    _, d = _hover(off, 5.0)
+    assert np.array_equal(d[:, 1:4], d[:, 4:7])
+
+
+def test_a_bad_estimator_key_is_refused_with_the_key_named():
+    from companion.config import ConfigError
+    with pytest.raises(ConfigError) as info:
+        check_scenario({"estimator": {"gps_rate_hz": 0.0}}, "<test>")
+    assert "estimator.gps_rate_hz" in info.value.key
