@@ -27,7 +27,8 @@ A command line wraps it for callers that must not import ``hil`` (``companion/``
 
     python -m hil openloop STREAM.json [--scenario S] [--seed N] [--sample-hz F] [--tail S] [--out OUT.json]
 
-STREAM.json is :meth:`SetpointStream.to_json` plus ``"initial": InitialState.to_json()``; the
+STREAM.json is :meth:`SetpointStream.to_json` (or :meth:`PositionStream.to_json`, ``"kind":
+"position"``) plus ``"initial": InitialState.to_json()``; the
 result (:meth:`PlantResponse.to_json`) goes to ``--out`` or stdout.
 """
 from __future__ import annotations
@@ -93,6 +94,49 @@ class SetpointStream:
     @classmethod
     def from_json(cls, d: dict) -> "SetpointStream":
         return cls(d["t_s"], d["type_mask"], d["q"], d["thrust"], d["body_rates"])
+
+
+@dataclass(frozen=True)
+class PositionStream:
+    """A recorded SET_POSITION_TARGET_LOCAL_NED stream (LOCAL_NED), in sending order: what a
+    companion hands PX4's own position controller.
+
+    ``t_s`` (N,); ``pos`` / ``vel`` / ``acc`` (N, 3) NED, NaN where not given (that field's
+    ignore bit is set); ``yaw`` (N,) rad, NaN: not given.
+    """
+
+    t_s: np.ndarray
+    pos: np.ndarray
+    vel: np.ndarray
+    acc: np.ndarray
+    yaw: np.ndarray
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        t = _arr(self.t_s, (), "t_s")
+        n = t.shape[0]
+        if n == 0 or not np.isfinite(t).all() or np.any(np.diff(t) < 0):
+            raise ValueError("t_s: at least one time, finite and non-decreasing")
+        s(self, "t_s", t)
+        for name in ("pos", "vel", "acc"):
+            s(self, name, _arr(getattr(self, name), (3,), name, n))
+        s(self, "yaw", _arr(self.yaw, (), "yaw", n))
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+    def to_json(self) -> dict:
+        def nan_none(a):
+            return [[None if not math.isfinite(v) else v for v in row] for row in np.atleast_2d(a).tolist()]
+        return {"kind": "position", "t_s": self.t_s.tolist(), "pos": nan_none(self.pos),
+                "vel": nan_none(self.vel), "acc": nan_none(self.acc), "yaw": nan_none(self.yaw[None, :])[0]}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "PositionStream":
+        def arr(v):
+            return np.array([[np.nan if x is None else x for x in row] for row in v], dtype=float)
+        yaw = np.array([np.nan if x is None else x for x in d["yaw"]], dtype=float)
+        return cls(d["t_s"], arr(d["pos"]), arr(d["vel"]), arr(d["acc"]), yaw)
 
 
 @dataclass(frozen=True)
@@ -186,12 +230,33 @@ def _setpoint_msg(mav, stream: SetpointStream, i: int):
                                           float(stream.thrust[i]))
 
 
-def replay_open_loop(stream: SetpointStream, initial: InitialState, scenario: str | dict = "px4-sih",
-                     seed: int | None = None, sample_hz: float = 50.0, tail_s: float = 0.0,
-                     truth_csv: str | None = None) -> PlantResponse:
+def _position_msg(mav, stream: PositionStream, i: int):
+    mask = 0
+    fields = []
+    for bits, vec in (((1, 2, 4), stream.pos[i]), ((8, 16, 32), stream.vel[i]), ((64, 128, 256), stream.acc[i])):
+        for b, v in zip(bits, vec):
+            if not math.isfinite(v):
+                mask |= b
+            fields.append(float(v) if math.isfinite(v) else 0.0)
+    yaw = float(stream.yaw[i])
+    if not math.isfinite(yaw):
+        mask |= 1024
+        yaw = 0.0
+    mask |= 2048                                              # yaw rate not given
+    return mav.set_position_target_local_ned_encode(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, *fields,
+                                                    yaw, 0.0)
+
+
+def replay_open_loop(stream: SetpointStream | PositionStream, initial: InitialState,
+                     scenario: str | dict = "px4-sih", seed: int | None = None, sample_hz: float = 50.0,
+                     tail_s: float = 0.0, truth_csv: str | None = None) -> PlantResponse:
     """Feed ``stream`` open loop, in lockstep, with its recorded timing, to a fresh plant of
     ``scenario`` (name, path, or a loaded scenario dict) started at ``initial``; return the
-    plant's response (see the module docstring). Deterministic for a given seed."""
+    plant's response (see the module docstring). Deterministic for a given seed.
+
+    A :class:`SetpointStream` goes in as SET_ATTITUDE_TARGET; a :class:`PositionStream` as
+    SET_POSITION_TARGET_LOCAL_NED, flown by the plant's own position controller (PX4's, on the
+    plant's estimate: the loop closes inside the autopilot, never through the stream)."""
     from hil.plant import Plant
     from hil.scenario import load_scenario
 
@@ -204,10 +269,11 @@ def replay_open_loop(stream: SetpointStream, initial: InitialState, scenario: st
     try:
         place(plant, initial)
         gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        encode = _position_msg if isinstance(stream, PositionStream) else _setpoint_msg
         t0 = float(stream.t_s[0])
         dt = plant.dt_s
         # the first setpoint, then arm and the external-setpoint mode, all at plant time 0
-        plant.feed(_setpoint_msg(gcs, stream, 0).pack(gcs))
+        plant.feed(encode(gcs, stream, 0).pack(gcs))
         plant.feed(gcs.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                            1, _FORCE_MAGIC, 0, 0, 0, 0, 0).pack(gcs))
         if sc["autopilot"] == "px4":
@@ -243,7 +309,7 @@ def replay_open_loop(stream: SetpointStream, initial: InitialState, scenario: st
                 plant.take_output()
                 step = target
             while i < n and steps_at[i] <= step:
-                plant.feed(_setpoint_msg(gcs, stream, i).pack(gcs))
+                plant.feed(encode(gcs, stream, i).pack(gcs))
                 fed += 1
                 i += 1
             if step % sample_every == 0:
@@ -278,7 +344,7 @@ def main(argv: list[str]) -> int:
         print(f"{args.stream}: cannot read a JSON stream ({e})", file=sys.stderr)
         return 2
     try:
-        stream = SetpointStream.from_json(d)
+        stream = PositionStream.from_json(d) if d.get("kind") == "position" else SetpointStream.from_json(d)
         initial = InitialState.from_json(d["initial"])
     except (KeyError, TypeError, ValueError) as e:
         print(f"{args.stream}: not a setpoint stream ({e})", file=sys.stderr)

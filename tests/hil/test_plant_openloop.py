@@ -80,3 +80,18 @@ def test_the_command_line_round_trips_and_refuses_a_bad_file(tmp_path):
     assert proc.returncode == 2 and "bad.json" in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     assert math.isfinite(r.p[-1, 2])
+
+
+def test_a_position_stream_is_flown_by_the_plants_own_position_controller(tmp_path):
+    from hil.openloop import PositionStream
+    n = 400
+    t = np.arange(n) * 0.02
+    pos = np.column_stack([np.where(t > 0.5, 2.0, 0.0), np.zeros(n), np.full(n, -10.0)])
+    nan = np.full((n, 3), np.nan)
+    s = PositionStream(t, pos, nan, nan, np.zeros(n))
+    r = replay_open_loop(s, InitialState([0.0, 0.0, -10.0]), "default", tail_s=0.5)
+    assert set(r.mode) == {"Offboard"}
+    assert abs(r.est_p[-1, 0] - 2.0) < 0.2 and abs(r.est_p[-1, 2] + 10.0) < 0.2
+    d = s.to_json()
+    back = PositionStream.from_json(json.loads(json.dumps(d)))
+    assert np.array_equal(np.isnan(back.vel), np.isnan(s.vel)) and np.allclose(back.pos, s.pos)
