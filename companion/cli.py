@@ -671,6 +671,8 @@ def build_parser(load_fly: bool = False) -> argparse.ArgumentParser:
                    add_help=False)
     sub.add_parser("tune", help="design the gain files of a vehicle (docs/tuning.md; "
                                 "companion tune --help)", add_help=False)
+    sub.add_parser("fidelity", help="the plant against recorded PX4 SITL flights "
+                                    "(companion fidelity --help)", add_help=False)
 
     if load_fly:
         mod = importlib.import_module(FLY_MODULE)
@@ -698,6 +700,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "plant":
         return exec_plant(argv[1:])
+    if argv and argv[0] == "fidelity":
+        from companion import fidelity  # pyulog and the plant replays: only loaded when asked for
+        return int(fidelity.main(argv[1:]))
     if argv and argv[0] == "tune":
         from companion import tune  # the gain-design tool: only loaded when asked for
         try:
