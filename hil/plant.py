@@ -141,7 +141,8 @@ class Plant:
         self._update_estimate()
 
         self.battery = Battery(scenario["battery"], self.vehicle.weight_n)
-        self.cascade = Cascade(self.control_params, self.vehicle, self.mixer)
+        self.cascade = Cascade(self.control_params, self.vehicle, self.mixer, scenario["px4"],
+                               rate_hz=1.0 / self.rate_dt_s)
         self.authority_warning = authority_warning(self.vehicle, self.mixer.matrix)
         self.telemetry = Telemetry(self, scenario["sensor_noise"], np.random.default_rng(sensor_ss),
                                    scenario["telemetry_rates_by_id"])

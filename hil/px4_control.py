@@ -353,27 +353,80 @@ class AttitudeControl:
         return np.array([min(max(rx, -m[0]), m[0]), min(max(ry, -m[1]), m[1]), min(max(rz, -m[2]), m[2])])
 
 
-class RateControl:
-    """PX4 ``RateControl``: body-rate PID (derivative on the measurement), normalised torque out."""
+class _LowPass2p:
+    """PX4 ``math::LowPassFilter2p``: second-order Butterworth biquad (one channel)."""
 
-    def __init__(self, gains: Gains):
+    def __init__(self, sample_hz: float, cutoff_hz: float):
+        fr = sample_hz / cutoff_hz
+        ohm = math.tan(math.pi / fr)
+        c = 1.0 + 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm
+        self.b0 = ohm * ohm / c
+        self.b1 = 2.0 * self.b0
+        self.b2 = self.b0
+        self.a1 = 2.0 * (ohm * ohm - 1.0) / c
+        self.a2 = (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c
+        self.d1 = self.d2 = None
+
+    def apply(self, x: float) -> float:
+        if self.d1 is None:                     # PX4 reset(): start at the steady state of x
+            self.d1 = self.d2 = x / (self.b0 + self.b1 + self.b2)
+        d0 = x - self.d1 * self.a1 - self.d2 * self.a2
+        y = d0 * self.b0 + self.d1 * self.b1 + self.d2 * self.b2
+        self.d2, self.d1 = self.d1, d0
+        return y
+
+
+class RateControl:
+    """PX4 ``RateControl``: body-rate PID (derivative on the measurement), normalised torque out.
+
+    Optional input filtering as PX4's sensors/mc_rate_control do it (``filters``, Hz, 0 = off):
+    the gyro low-passed at IMU_GYRO_CUTOFF (P and I), its derivative at IMU_DGYRO_CUTOFF (D, both
+    second-order Butterworth), and the yaw torque through a first-order low pass at
+    MC_YAW_TQ_CUTOFF."""
+
+    def __init__(self, gains: Gains, filters: dict | None = None, rate_hz: float = 500.0):
         self.gains = gains
         self.integral = [0.0, 0.0, 0.0]
         self._last_rate = None
+        self._filters = dict(filters or {})
+        self._rate_hz = rate_hz
+        self._make_filters()
+
+    def _make_filters(self) -> None:
+        f, hz = self._filters, self._rate_hz
+        g = f.get("gyro_cutoff_hz", 0.0)
+        d = f.get("dgyro_cutoff_hz", 0.0)
+        y = f.get("yaw_torque_cutoff_hz", 0.0)
+        self._gyro_lp = [_LowPass2p(hz, g) for _ in range(3)] if 0.0 < g < hz / 2 else None
+        self._dgyro_lp = [_LowPass2p(hz, d) for _ in range(3)] if 0.0 < d < hz / 2 else None
+        self._yaw_alpha = (1.0 - math.exp(-2.0 * math.pi * y / hz)) if y > 0.0 else None
+        self._yaw_out = 0.0
 
     def reset(self) -> None:
         self.integral = [0.0, 0.0, 0.0]
+        self._make_filters()
 
     def update(self, rate_sp, rate, dt_s: float, landed: bool) -> tuple[float, float, float]:
         g = self.gains
-        last = self._last_rate if self._last_rate is not None else rate
-        self._last_rate = rate
+        raw = rate
+        if self._gyro_lp is not None:
+            lp = self._gyro_lp
+            rate = (lp[0].apply(raw[0]), lp[1].apply(raw[1]), lp[2].apply(raw[2]))
+        # the derivative of the raw gyro, low-passed on its own (PX4's angular acceleration), or,
+        # unfiltered, of the rate the P term sees
+        src = raw if self._dgyro_lp is not None else rate
+        last = self._last_rate if self._last_rate is not None else src
+        self._last_rate = src
+        deriv = [(src[i] - last[i]) / dt_s for i in (0, 1, 2)]
+        if self._dgyro_lp is not None:
+            dl = self._dgyro_lp
+            deriv = [dl[i].apply(deriv[i]) for i in (0, 1, 2)]
         kp, ki, kd = g.rate_p, g.rate_i, g.rate_d
         integ = self.integral
         out = [0.0, 0.0, 0.0]
         for i in (0, 1, 2):
             err = rate_sp[i] - rate[i]
-            out[i] = kp[i] * err + integ[i] - kd[i] * (rate[i] - last[i]) / dt_s
+            out[i] = kp[i] * err + integ[i] - kd[i] * deriv[i]
             if not landed:
                 # PX4: integrate less as the error grows (i_factor), limit the integrator
                 i_factor = 1.0 - (err * _I_FACTOR_SCALE) ** 2
@@ -381,6 +434,9 @@ class RateControl:
                     v = integ[i] + i_factor * ki[i] * err * dt_s
                     integ[i] = RATE_INTEGRATOR_LIMIT if v > RATE_INTEGRATOR_LIMIT else (
                         -RATE_INTEGRATOR_LIMIT if v < -RATE_INTEGRATOR_LIMIT else v)
+        if self._yaw_alpha is not None:
+            self._yaw_out += self._yaw_alpha * (out[2] - self._yaw_out)
+            out[2] = self._yaw_out
         return out[0], out[1], out[2]
 
 
@@ -392,7 +448,18 @@ class Cascade:
     a position/velocity/acceleration setpoint, an attitude + thrust setpoint, or body rates + thrust.
     """
 
-    def __init__(self, params_table, vehicle, mixer):
+    def __init__(self, params_table, vehicle, mixer, px4: dict | None = None, rate_hz: float = 500.0):
+        """``px4``: the scenario's ``px4`` block (``allocation``: ``torque_authority`` (default:
+        normalised torque -> a fixed angular acceleration, :data:`TORQUE_AUTHORITY_RAD_S2`) or
+        ``geometry`` (PX4's control allocation on the rotor geometry, :mod:`hil.px4_allocation`);
+        the rate loop's filter cut-offs)."""
+        px4 = dict(px4 or {})
+        self.allocation = None
+        if px4.get("allocation", "torque_authority") == "geometry":
+            from hil.px4_allocation import ControlAllocation
+            self.allocation = ControlAllocation(vehicle)
+        self._filters = {k: px4.get(k, 0.0) for k in ("gyro_cutoff_hz", "dgyro_cutoff_hz", "yaw_torque_cutoff_hz")}
+        self._rate_hz = rate_hz
         self.table = params_table
         self._version = -1
         self.vehicle = vehicle
@@ -402,7 +469,7 @@ class Cascade:
         self.gains = Gains.from_params(params_table)
         self.pos = PositionControl(self.gains)
         self.att = AttitudeControl(self.gains)
-        self.rate = RateControl(self.gains)
+        self.rate = RateControl(self.gains, self._filters, rate_hz)
         self.refresh_gains()
         # current setpoints
         self.q_d = np.array([1.0, 0.0, 0.0, 0.0])
@@ -454,6 +521,13 @@ class Cascade:
         """Rate PID + mixer: rotor speed command (4 floats, rad/s)."""
         u = self.rate.update(self.rate_sp, omega, dt_s, landed)
         self.last_torque_norm = u
+        if self.allocation is not None:
+            # PX4: motor commands from the normalised torque and thrust; thrust linear in the command
+            cmds = self.allocation.allocate(u[0], u[1], u[2], min(max(self.thrust_norm, 0.0), 1.0))
+            v = self.vehicle
+            full = v.rotor_effect(v.rotor_max_rad_s) * max_thrust_n / v.max_thrust_n
+            sp = v.rotor_speed_of_effect
+            return sp(cmds[0] * full), sp(cmds[1] * full), sp(cmds[2] * full), sp(cmds[3] * full)
         ix, iy, iz = self._inertia_f
         a = _AUTH
         p, q, r = omega[0], omega[1], omega[2]

@@ -23,6 +23,8 @@ Keys (all optional; ``docs/plant.md`` has the full table)::
                 baro_drift_tau_s: 25, accel_noise_m_s2: 0, fusion_bandwidth_rad_s: 0.5}
                                      # hil/estimator.py: PX4 EKF2-like wander of the position
     gps: {fix_at_s: 0.0, lost_at_s: null, lost_duration_s: null}
+    px4: {allocation: torque_authority, gyro_cutoff_hz: 0, dgyro_cutoff_hz: 0,
+          yaw_torque_cutoff_hz: 0}      # geometry: PX4's control allocation (hil/px4_allocation.py)
     battery: {cells: 4, capacity_mah: 4000, v_full_cell: 4.2, v_empty_cell: 3.5,
               hover_current_a: 12.0,
               sag: {enabled: false, start_s: 0.0, thrust_loss_per_min: 0.02, max_loss: 0.25}}
@@ -89,6 +91,17 @@ SCENARIO_SCHEMA: dict = {
                                   doc="accelerometer white noise in the prediction, std"),
         "fusion_bandwidth_rad_s": Field(float, min=0.05, max=20.0, default=0.5,
                                         doc="natural frequency of the fusion's correction loop"),
+    },
+    "px4": {
+        "allocation": Field(str, choices=("torque_authority", "geometry"), default="torque_authority",
+                            doc="normalised torque -> a fixed angular acceleration, or PX4's control "
+                                "allocation on the rotor geometry (hil/px4_allocation.py)"),
+        "gyro_cutoff_hz": Field(float, min=0.0, max=1000.0, default=0.0,
+                                doc="rate loop's gyro low pass (PX4 IMU_GYRO_CUTOFF), 0 = off"),
+        "dgyro_cutoff_hz": Field(float, min=0.0, max=1000.0, default=0.0,
+                                 doc="D term's low pass (PX4 IMU_DGYRO_CUTOFF), 0 = off"),
+        "yaw_torque_cutoff_hz": Field(float, min=0.0, max=1000.0, default=0.0,
+                                      doc="yaw torque low pass (PX4 MC_YAW_TQ_CUTOFF), 0 = off"),
     },
     "gps": {
         "fix_at_s": Field(float, min=0.0, max=1e6, default=0.0,

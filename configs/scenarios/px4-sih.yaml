@@ -12,6 +12,9 @@ home: {lat_deg: 47.397743, lon_deg: 8.545594, alt_m: 489.4}   # SIH_LOC_LAT0 / L
 # EKF2's estimate between SIH's truth and everything that reads the position (hil/estimator.py);
 # the schema's defaults are matched to this reference's estimate-minus-truth.
 estimator: {enabled: true}
+# PX4's control allocation on SIH's rotor geometry (motor commands, PX4's desaturation) and the
+# rate loop's filtering: IMU_GYRO_CUTOFF 40, IMU_DGYRO_CUTOFF 20, MC_YAW_TQ_CUTOFF 2 Hz.
+px4: {allocation: geometry, gyro_cutoff_hz: 40.0, dgyro_cutoff_hz: 20.0, yaw_torque_cutoff_hz: 2.0}
 params:
   MC_ROLL_P: 4.0             # this airframe's, not PX4's generic 6.5
   MC_PITCH_P: 4.0
