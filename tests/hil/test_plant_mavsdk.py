@@ -39,6 +39,11 @@ async def _health_armable(tel):
     return (await tel.health()).is_armable
 
 
+# The interface tests below hold positions to centimetres: they fly on the truth (the default
+# scenario's EKF2-like estimate wanders by decimetres, hil/estimator.py, tested on its own).
+IDEAL_ESTIMATE = {"estimator": {"enabled": False}}
+
+
 async def _mode_is(tel, mode, min_alt=None):
     if await tel.flight_mode() != mode:
         return False
@@ -119,7 +124,7 @@ async def test_mavsdk_reads_and_sets_parameters(plant_factory):
 
 
 async def test_mavsdk_arms_takes_off_flies_offboard_set_attitude_holds_altitude_lands_and_disarms(plant_factory):
-    h = plant_factory()
+    h = plant_factory(overrides=IDEAL_ESTIMATE)
     async with mavsdk_system(h) as (_, system):
         tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
         # GIVEN a vehicle hovering after a takeoff to MIS_TAKEOFF_ALT
@@ -146,7 +151,7 @@ async def test_mavsdk_arms_takes_off_flies_offboard_set_attitude_holds_altitude_
 
 
 async def test_quaternion_setpoints_through_mavlink_direct_turn_the_vehicle_and_their_loss_ends_offboard(plant_factory):
-    h = plant_factory()
+    h = plant_factory(overrides=IDEAL_ESTIMATE)
     async with mavsdk_system(h) as (_, system):
         tel, act = TelemetryAsync(system), ActionAsync(system)
         direct = MavlinkDirectAsync(system)
