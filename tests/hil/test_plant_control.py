@@ -142,3 +142,52 @@ def test_limit_tilt_clips_the_angle_keeps_the_direction_and_tilts_straight_up_to
     # PX4: no horizontal part to keep -> the rejection is +x
     up = np.array(limit_tilt_px4(0.0, 0.0, -1.0, lim))
     assert np.allclose(up, [math.sin(lim), 0.0, math.cos(lim)], atol=1e-12)
+
+
+# -- PX4's control allocation on the rotor geometry (hil/px4_allocation.py) ----------------------
+from hil.px4_allocation import ControlAllocation, normalised_mix  # noqa: E402
+
+
+def test_the_normalised_mix_of_a_quad_x_is_pxs_0707_roll_pitch_and_unit_yaw_and_thrust():
+    mix = normalised_mix(load_vehicle("sih"))
+    assert np.allclose(np.abs(mix[:, 0]), math.sqrt(0.5)) and np.allclose(np.abs(mix[:, 1]), math.sqrt(0.5))
+    assert np.allclose(np.abs(mix[:, 2]), 1.0) and np.allclose(mix[:, 3], 1.0)
+    # and it inverts the geometry: a unit roll torque from the mix gives a pure roll torque
+    from companion.core.mixer import Mixer
+    v = load_vehicle("sih")
+    u = 0.5 + 0.1 * mix[:, 0]
+    _, tau = Mixer(v).forces(u * v.rotor_max_rad_s)
+    assert tau[0] == pytest.approx(0.2 * 5.0 * 4 * 0.1 * math.sqrt(0.5))      # + roll, SIH's lever
+    assert abs(tau[1]) < 1e-12 and abs(tau[2]) < 1e-12
+
+
+def test_allocation_keeps_the_commands_in_range_and_gives_roll_priority_over_yaw():
+    a = ControlAllocation(load_vehicle("sih"))
+    for roll, pitch, yaw, thrust in itertools.product((-1.0, 0.0, 0.6), (0.0, 0.8), (-1.0, 0.0, 1.0), (0.1, 0.5, 0.95)):
+        u = a.allocate(roll, pitch, yaw, thrust)
+        assert all(0.0 <= x <= 1.0 for x in u)
+    mix = a.mix
+    # a roll torque that fits is given in full even with a large yaw request: yaw is cut first
+    u = np.array(a.allocate(0.3, 0.0, 1.0, 0.5))
+    got = np.linalg.lstsq(mix, u, rcond=None)[0]
+    assert got[0] == pytest.approx(0.3, abs=1e-6) and 0.0 < got[2] < 1.0
+    # airmode off: thrust is never raised to make room (a saturating roll at low thrust is cut)
+    u = np.array(a.allocate(1.0, 0.0, 0.0, 0.2))
+    got = np.linalg.lstsq(mix, u, rcond=None)[0]
+    assert got[3] <= 0.2 + 1e-9 and got[0] < 1.0
+
+
+def test_the_sih_cascade_hovers_on_the_geometry_allocation():
+    from hil.plant import Plant
+    from hil.scenario import load_scenario
+    plant = Plant(load_scenario("px4-sih"))
+    assert plant.cascade.allocation is not None
+    from pymavlink.dialects.v20 import common as mavlink
+    gcs = mavlink.MAVLink(None, srcSystem=1, srcComponent=195)
+    for cmd, params in ((400, (1, 0, 0, 0, 0, 0, 0)), (22, (0, 0, 0, 0, NAN, NAN, NAN))):
+        plant.feed(gcs.command_long_encode(1, 1, cmd, 0, *params).pack(gcs))
+        plant.step(10)
+    plant.run_for(15.0)
+    s = plant.state()
+    assert plant.autopilot.mode_name() == "Hold"
+    assert abs(s.p[2] + 2.5) < 0.8 and np.linalg.norm(s.v) < 0.3 and np.linalg.norm(s.omega) < 0.2
