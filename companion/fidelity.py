@@ -67,6 +67,9 @@ def read_ulog(path: Path, topics: list[str]) -> dict:
     path = Path(path)
     if not path.exists() and Path(str(path) + ".xz").exists():
         path = Path(str(path) + ".xz")
+    sliced = path.with_suffix(".topics.npz") if path.suffix == ".ulg" else None
+    if not path.exists() and sliced is not None and sliced.exists():
+        return _read_slice(sliced, topics)
     if not path.exists():
         raise FidelityError(f"{path}: no such file")
     try:
@@ -87,6 +90,63 @@ def read_ulog(path: Path, topics: list[str]) -> dict:
     missing = [t for t in topics if t not in out]
     if missing:
         raise FidelityError(f"{path}: the log has no {', '.join(missing)}")
+    return out
+
+
+# Topics (and fields) each part reads: what a committed slice of the reference keeps.
+SLICE_TOPICS = {
+    "steps.ulg": {"vehicle_attitude_setpoint": ("q_d[0]", "q_d[1]", "q_d[2]", "q_d[3]", "thrust_body[2]"),
+                  "vehicle_attitude_groundtruth": ("q[0]", "q[1]", "q[2]", "q[3]"),
+                  "vehicle_local_position_groundtruth": ("x", "y", "z", "vx", "vy", "vz"),
+                  "vehicle_status": ("nav_state",)},
+    "spiral-attitude.ulg": {"vehicle_local_position": ("x", "y", "z"),
+                            "vehicle_local_position_groundtruth": ("x", "y", "z"),
+                            "vehicle_status": ("nav_state",)},
+    "spiral-px4-native.ulg": {"trajectory_setpoint": tuple(f"{n}[{i}]" for n in ("position", "velocity", "acceleration")
+                                                           for i in range(3)) + ("yaw",),
+                              "vehicle_local_position": ("x", "y", "z"),
+                              "vehicle_local_position_groundtruth": ("x", "y", "z", "vx", "vy", "vz"),
+                              "vehicle_attitude_groundtruth": ("q[0]", "q[1]", "q[2]", "q[3]"),
+                              "vehicle_status": ("nav_state",)},
+}
+
+
+def write_slice(ref_dir: Path, out_dir: Path) -> list[Path]:
+    """Keep only what the parts read of each ULog (``<name>.topics.npz``, float32 values, times
+    in float64) and the JSON figures: a reference small enough to commit for the tests."""
+    import shutil
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, topics in SLICE_TOPICS.items():
+        log = read_ulog(Path(ref_dir) / name, list(topics))
+        arrays = {}
+        for topic, fields in topics.items():
+            arrays[f"{topic}/t"] = log[topic]["t"].astype(np.float64)
+            for f in fields:
+                arrays[f"{topic}/{f}"] = log[topic][f].astype(np.float32)
+        dst = out_dir / name.replace(".ulg", ".topics.npz")
+        np.savez_compressed(dst, **arrays)
+        written.append(dst)
+    for name in ("reference.json", "spiral-attitude.json", "spiral-px4-native.json", "steps.json"):
+        if (Path(ref_dir) / name).exists():
+            shutil.copy(Path(ref_dir) / name, out_dir / name)
+            written.append(out_dir / name)
+    return written
+
+
+def _read_slice(path: Path, topics: list[str]) -> dict:
+    try:
+        z = np.load(path)
+    except (OSError, ValueError) as e:
+        raise FidelityError(f"{path}: not a readable slice ({e})") from None
+    out: dict = {}
+    for key in z.files:
+        topic, field = key.split("/", 1)
+        out.setdefault(topic, {})[field] = z[key]
+    missing = [t for t in topics if t not in out]
+    if missing:
+        raise FidelityError(f"{path}: the slice has no {', '.join(missing)}")
     return out
 
 
@@ -355,7 +415,7 @@ def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None) 
     except (OSError, ValueError) as e:
         raise FidelityError(f"{rec_json}: cannot read ({e})") from None
     ref_fig = json.loads((ref_dir / "reference.json").read_text()).get("spiral-attitude", {})
-    runs = []
+    runs, failed = [], []
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(out_dir) / "flights" if out_dir else Path(tmp)
         base.mkdir(parents=True, exist_ok=True)
@@ -370,7 +430,13 @@ def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None) 
             if not lines:
                 raise FidelityError(f"companion fly failed (seed {seed}): {proc.stderr.strip()[-300:]}")
             summary = json.loads(lines[-1])
+            if not summary.get("completed"):
+                failed.append({"seed": seed, "reason": summary.get("reason", "")})
+                continue
             runs.append(_flight_figures(summary))
+    if not runs:
+        return {"recorded": {"iae": json.loads(rec_json.read_text())["iae"]}, "plant": None,
+                "failed": failed, "checks": {}}
     med = {a: float(np.median([r["iae"][a] for r in runs])) for a in ("x", "y", "z", "total")}
     share = {a: float(np.median([r["share_above_1hz"][a] for r in runs])) for a in AXES}
     att = {k: float(np.median([r["attitude_error"][k] for r in runs])) for k in ("p50_deg", "p95_deg")}
@@ -385,7 +451,7 @@ def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None) 
                          "tracking_error": ref_fig.get("tracking_error")},
             "plant": {"iae": med, "share_above_1hz": share, "attitude_error": att,
                       "runs": [r["iae"] for r in runs]},
-            "checks": checks}
+            "failed": failed, "checks": checks}
 
 
 def _scenario_with_seed(scenario: str, tmp: Path):
@@ -420,10 +486,11 @@ def _flight_figures(summary: dict) -> dict:
 
 
 def _is_tracking(row: dict) -> bool:
+    """Phase 4 (tracking) with a trajectory time (docs/service.md's flight.csv)."""
     try:
-        return math.isfinite(float(row["t_phase_s"])) and float(row["phase"]) == 3.0
+        return float(row["phase"]) == 4.0 and math.isfinite(float(row["t_s"]))
     except ValueError:
-        return row["phase"] in ("track", "tracking")
+        return False
 
 
 # ========================================================================================= the CLI
@@ -436,6 +503,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--parts", default=",".join(PARTS), help=f"comma list of {', '.join(PARTS)} [all]")
     p.add_argument("--out", default=None, metavar="DIR", help="fidelity.json and figures here")
     p.add_argument("--json", action="store_true", help="the last line of stdout is JSON")
+    p.add_argument("--make-slice", default=None, metavar="DIR",
+                   help="write the parts' topics of the reference's ULogs to DIR (for tests) and stop")
     return p
 
 
@@ -444,6 +513,14 @@ def run(args) -> int:
     if not ref.is_dir():
         print(f"{ref}: not a reference folder", file=sys.stderr)
         return 2
+    if args.make_slice:
+        try:
+            for path in write_slice(ref, Path(args.make_slice)):
+                print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
+        except FidelityError as e:
+            print(str(e), file=sys.stderr)
+            return 2
+        return 0
     parts = [x.strip() for x in args.parts.split(",") if x.strip()]
     bad = [x for x in parts if x not in PARTS]
     if bad or args.seeds < 1:
@@ -520,8 +597,13 @@ def format_result(r: dict) -> str:
                      f"{a['x']:.2f} / {a['y']:.2f} / {a['z']:.2f} / {a['total']:.2f}, plant "
                      f"{b['x']:.2f} / {b['y']:.2f} / {b['z']:.2f} / {b['total']:.2f}  "
                      f"{ok(s['checks']['total_iae_within_25pct'])}")
-    if "spiral" in r:
+    if "spiral" in r and r["spiral"]["plant"] is None:
+        lines.append("companion spiral: no flight completed: " + "; ".join(
+            f"seed {f['seed']}: {f['reason']}" for f in r["spiral"]["failed"]))
+    elif "spiral" in r:
         s = r["spiral"]
+        if s["failed"]:
+            lines.append(f"companion spiral: {len(s['failed'])} flight(s) did not complete and are left out")
         a, b = s["recorded"]["iae"], s["plant"]["iae"]
         lines.append(f"companion spiral, IAE x / y / z / total (m s): recorded {a['x']:.2f} / {a['y']:.2f} / "
                      f"{a['z']:.2f} / {a['total']:.2f}, plant {b['x']:.2f} / {b['y']:.2f} / {b['z']:.2f} / "

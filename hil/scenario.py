@@ -19,8 +19,8 @@ Keys (all optional; ``docs/plant.md`` has the full table)::
     disturbance: none                # preset name or path (configs/disturbances/)
     sensor_noise: {position_m: 0.0, velocity_m_s: 0.0, attitude_rad: 0.0, gyro_rad_s: 0.0}
     estimator: {enabled: false, gps_rate_hz: 10, gps_noise_m: 0.05, gps_drift_m: [0.125, 0.22],
-                gps_drift_tau_s: 7, baro_rate_hz: 20, baro_noise_m: 0.1, baro_drift_m: 0.4,
-                baro_drift_tau_s: 25, accel_noise_m_s2: 0, fusion_bandwidth_rad_s: 0.5}
+                gps_drift_tau_s: 7, baro_rate_hz: 20, baro_noise_m: 0.1, baro_drift_m: 0.45,
+                baro_drift_tau_s: 18, accel_noise_m_s2: 0, fusion_bandwidth_rad_s: 0.5}
                                      # hil/estimator.py: PX4 EKF2-like wander of the position
     gps: {fix_at_s: 0.0, lost_at_s: null, lost_duration_s: null}
     px4: {allocation: torque_authority, gyro_cutoff_hz: 0, dgyro_cutoff_hz: 0,
@@ -85,8 +85,8 @@ SCENARIO_SCHEMA: dict = {
         "gps_drift_tau_s": Field(float, min=0.1, max=1e4, default=7.0, doc="its correlation time"),
         "baro_rate_hz": Field(float, min=1.0, max=200.0, default=20.0, doc="baro sample rate"),
         "baro_noise_m": Field(float, min=0.0, max=10.0, default=0.1, doc="baro white noise, std"),
-        "baro_drift_m": Field(float, min=0.0, max=20.0, default=0.4, doc="std of the baro's slow wander"),
-        "baro_drift_tau_s": Field(float, min=0.1, max=1e4, default=25.0, doc="its correlation time"),
+        "baro_drift_m": Field(float, min=0.0, max=20.0, default=0.45, doc="std of the baro's slow wander"),
+        "baro_drift_tau_s": Field(float, min=0.1, max=1e4, default=18.0, doc="its correlation time"),
         "accel_noise_m_s2": Field(float, min=0.0, max=10.0, default=0.0,
                                   doc="accelerometer white noise in the prediction, std"),
         "fusion_bandwidth_rad_s": Field(float, min=0.05, max=20.0, default=0.5,
