@@ -56,6 +56,7 @@ class ControlAllocation:
     def __init__(self, vehicle):
         self.mix = normalised_mix(vehicle)
         self._cols = tuple(tuple(float(v) for v in self.mix[:, j]) for j in range(4))
+        self._neg_t = tuple(-v for v in self._cols[3])
         self.u_min = vehicle.rotor_effect(vehicle.rotor_min_rad_s) / vehicle.rotor_effect(vehicle.rotor_max_rad_s)
         self.u_max = 1.0
 
@@ -90,15 +91,20 @@ class ControlAllocation:
     def allocate(self, roll: float, pitch: float, yaw: float, thrust: float) -> list:
         """Motor commands (4) for normalised torques and collective thrust (PX4 airmode off)."""
         cr, cp, cy, ct = self._cols
-        u = [cr[i] * roll + cp[i] * pitch + ct[i] * thrust for i in range(4)]
-        # thrust only reduced (PX4: the desaturation vector is -thrust_z; a negative gain = more thrust)
-        neg_t = [-v for v in ct]
-        self._desaturate(u, neg_t, increase_only=True)
-        self._desaturate(u, cr)
-        self._desaturate(u, cp)
-        for i in range(4):
-            u[i] += cy[i] * yaw
-        self._desaturate(u, cy, hi=self.u_max + 0.15 * (self.u_max - self.u_min))
-        self._desaturate(u, neg_t, increase_only=True)
         lo, hi = self.u_min, self.u_max
+        u = [cr[0] * roll + cp[0] * pitch + ct[0] * thrust, cr[1] * roll + cp[1] * pitch + ct[1] * thrust,
+             cr[2] * roll + cp[2] * pitch + ct[2] * thrust, cr[3] * roll + cp[3] * pitch + ct[3] * thrust]
+        # (a desaturation with nothing out of range has gain 0: skipped, the same result)
+        if min(u) < lo or max(u) > hi:
+            # thrust only reduced (PX4's vector is -thrust_z: a negative gain would add thrust)
+            neg_t = self._neg_t
+            self._desaturate(u, neg_t, increase_only=True)
+            self._desaturate(u, cr)
+            self._desaturate(u, cp)
+        u = [u[0] + cy[0] * yaw, u[1] + cy[1] * yaw, u[2] + cy[2] * yaw, u[3] + cy[3] * yaw]
+        hi_yaw = hi + 0.15 * (hi - lo)
+        if min(u) < lo or max(u) > hi_yaw:
+            self._desaturate(u, cy, hi=hi_yaw)
+        if min(u) < lo or max(u) > hi:
+            self._desaturate(u, self._neg_t, increase_only=True)
         return [lo if v < lo else (hi if v > hi else v) for v in u]

@@ -354,7 +354,7 @@ class AttitudeControl:
 
 
 class _LowPass2p:
-    """PX4 ``math::LowPassFilter2p``: second-order Butterworth biquad (one channel)."""
+    """PX4 ``math::LowPassFilter2p`` (second-order Butterworth biquad) on three channels at once."""
 
     def __init__(self, sample_hz: float, cutoff_hz: float):
         fr = sample_hz / cutoff_hz
@@ -362,18 +362,22 @@ class _LowPass2p:
         c = 1.0 + 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm
         self.b0 = ohm * ohm / c
         self.b1 = 2.0 * self.b0
-        self.b2 = self.b0
         self.a1 = 2.0 * (ohm * ohm - 1.0) / c
         self.a2 = (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c
-        self.d1 = self.d2 = None
+        self.d = None                           # (d1, d2) per channel
 
-    def apply(self, x: float) -> float:
-        if self.d1 is None:                     # PX4 reset(): start at the steady state of x
-            self.d1 = self.d2 = x / (self.b0 + self.b1 + self.b2)
-        d0 = x - self.d1 * self.a1 - self.d2 * self.a2
-        y = d0 * self.b0 + self.d1 * self.b1 + self.d2 * self.b2
-        self.d2, self.d1 = self.d1, d0
-        return y
+    def apply(self, x0: float, x1: float, x2: float) -> tuple[float, float, float]:
+        b0, b1, a1, a2 = self.b0, self.b1, self.a1, self.a2
+        d = self.d
+        if d is None:                           # PX4 reset(): start at the steady state of x
+            k = 1.0 / (4.0 * b0)                # b0 + b1 + b2 = 4 b0
+            d = [x0 * k, x0 * k, x1 * k, x1 * k, x2 * k, x2 * k]
+        p1, p2, q1, q2, r1, r2 = d
+        e0 = x0 - p1 * a1 - p2 * a2
+        e1 = x1 - q1 * a1 - q2 * a2
+        e2 = x2 - r1 * a1 - r2 * a2
+        self.d = [e0, p1, e1, q1, e2, r1]
+        return ((e0 + p2) * b0 + p1 * b1, (e1 + q2) * b0 + q1 * b1, (e2 + r2) * b0 + r1 * b1)
 
 
 class RateControl:
@@ -397,8 +401,8 @@ class RateControl:
         g = f.get("gyro_cutoff_hz", 0.0)
         d = f.get("dgyro_cutoff_hz", 0.0)
         y = f.get("yaw_torque_cutoff_hz", 0.0)
-        self._gyro_lp = [_LowPass2p(hz, g) for _ in range(3)] if 0.0 < g < hz / 2 else None
-        self._dgyro_lp = [_LowPass2p(hz, d) for _ in range(3)] if 0.0 < d < hz / 2 else None
+        self._gyro_lp = _LowPass2p(hz, g) if 0.0 < g < hz / 2 else None
+        self._dgyro_lp = _LowPass2p(hz, d) if 0.0 < d < hz / 2 else None
         self._yaw_alpha = (1.0 - math.exp(-2.0 * math.pi * y / hz)) if y > 0.0 else None
         self._yaw_out = 0.0
 
@@ -410,17 +414,15 @@ class RateControl:
         g = self.gains
         raw = rate
         if self._gyro_lp is not None:
-            lp = self._gyro_lp
-            rate = (lp[0].apply(raw[0]), lp[1].apply(raw[1]), lp[2].apply(raw[2]))
+            rate = self._gyro_lp.apply(raw[0], raw[1], raw[2])
         # the derivative of the raw gyro, low-passed on its own (PX4's angular acceleration), or,
         # unfiltered, of the rate the P term sees
         src = raw if self._dgyro_lp is not None else rate
         last = self._last_rate if self._last_rate is not None else src
         self._last_rate = src
-        deriv = [(src[i] - last[i]) / dt_s for i in (0, 1, 2)]
+        deriv = ((src[0] - last[0]) / dt_s, (src[1] - last[1]) / dt_s, (src[2] - last[2]) / dt_s)
         if self._dgyro_lp is not None:
-            dl = self._dgyro_lp
-            deriv = [dl[i].apply(deriv[i]) for i in (0, 1, 2)]
+            deriv = self._dgyro_lp.apply(*deriv)
         kp, ki, kd = g.rate_p, g.rate_i, g.rate_d
         integ = self.integral
         out = [0.0, 0.0, 0.0]
@@ -523,11 +525,16 @@ class Cascade:
         self.last_torque_norm = u
         if self.allocation is not None:
             # PX4: motor commands from the normalised torque and thrust; thrust linear in the command
-            cmds = self.allocation.allocate(u[0], u[1], u[2], min(max(self.thrust_norm, 0.0), 1.0))
+            c0, c1, c2, c3 = self.allocation.allocate(u[0], u[1], u[2], min(max(self.thrust_norm, 0.0), 1.0))
             v = self.vehicle
-            full = v.rotor_effect(v.rotor_max_rad_s) * max_thrust_n / v.max_thrust_n
-            sp = v.rotor_speed_of_effect
-            return sp(cmds[0] * full), sp(cmds[1] * full), sp(cmds[2] * full), sp(cmds[3] * full)
+            wmax = v.rotor_max_rad_s
+            factor = max_thrust_n / v.max_thrust_n          # the battery's sag
+            # the rotor speed whose thrust is the command's fraction of the maximum (vehicle.py)
+            if v.linear_thrust:
+                k = wmax * factor
+                return k * c0, k * c1, k * c2, k * c3
+            sq = math.sqrt
+            return wmax * sq(factor * c0), wmax * sq(factor * c1), wmax * sq(factor * c2), wmax * sq(factor * c3)
         ix, iy, iz = self._inertia_f
         a = _AUTH
         p, q, r = omega[0], omega[1], omega[2]
