@@ -22,6 +22,11 @@ The model, per axis (north and east from GPS, down from the baro, EKF2_HGT_REF =
 Because the prediction uses the true acceleration, the estimate's error evolves on its own: the
 class keeps the error (e_p, e_v) and the plant reports ``truth + error``. Seeded: one generator
 for every draw, from the plant's seed.
+
+The attitude estimate errs too (EKF2 against SIH in the reference: about 1 deg in roll and pitch,
+a few degrees of heading, wandering over seconds): a small body-frame rotation, one Gauss-Markov
+process per axis (``attitude_drift_deg``, ``attitude_drift_tau_s``), so that the estimated attitude
+is ``q_true (x) exp(err / 2)``. The body rates are the gyro's, the truth.
 """
 from __future__ import annotations
 
@@ -55,6 +60,11 @@ class Estimator:
         self._drift = [float(rng.normal(0.0, s)) if s > 0 else 0.0 for s in self._drift_std]
         self._next = [0.0, 0.0, 0.0]
         self._t = 0.0
+        ad = cfg["attitude_drift_deg"]
+        self._att_std = tuple(math.radians(float(v)) for v in ad)
+        self._att_tau = tuple(float(v) for v in cfg["attitude_drift_tau_s"])
+        self.error_att = [float(rng.normal(0.0, s)) if s > 0 else 0.0 for s in self._att_std]
+        self.error_q = _small_rotation(self.error_att)
         # start converged: the error at a draw near the drift
         self.error_p = list(self._drift)
 
@@ -88,4 +98,30 @@ class Estimator:
             r = meas_err - ep[i]
             ep[i] += self._kp[i] * r
             ev[i] += self._kv[i] * r
+        ea = self.error_att
+        moved = False
+        for i in (0, 1, 2):
+            std = self._att_std[i]
+            if std > 0:
+                phi = math.exp(-dt_s / self._att_tau[i])
+                ea[i] = phi * ea[i] + std * math.sqrt(1.0 - phi * phi) * float(rng.normal())
+                moved = True
+        if moved:
+            self.error_q = _small_rotation(ea)
         self._t = t_s
+
+    def attitude(self, q) -> tuple[float, float, float, float]:
+        """The estimated attitude of the true one: q (x) error_q (body-frame error)."""
+        aw, ax, ay, az = q
+        bw, bx, by, bz = self.error_q
+        return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+def _small_rotation(rv) -> tuple[float, float, float, float]:
+    """The unit quaternion of a rotation vector (rad)."""
+    a = math.sqrt(rv[0] * rv[0] + rv[1] * rv[1] + rv[2] * rv[2])
+    if a < 1e-12:
+        return (1.0, 0.5 * rv[0], 0.5 * rv[1], 0.5 * rv[2])
+    s = math.sin(0.5 * a) / a
+    return (math.cos(0.5 * a), s * rv[0], s * rv[1], s * rv[2])

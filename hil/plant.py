@@ -259,7 +259,7 @@ class Plant:
         else:
             self.est_p = np.array(x[0:3])
             self.est_v = np.array(x[3:6])
-        self.est_q = np.array(x[6:10])
+        self.est_q = np.array(est.attitude(x[6:10]) if est.enabled else x[6:10])
         self.est_yaw = quat.yaw_of(self.est_q)
 
     def reset_estimate(self) -> None:

@@ -20,7 +20,8 @@ Keys (all optional; ``docs/plant.md`` has the full table)::
     sensor_noise: {position_m: 0.0, velocity_m_s: 0.0, attitude_rad: 0.0, gyro_rad_s: 0.0}
     estimator: {enabled: false, gps_rate_hz: 10, gps_noise_m: 0.05, gps_drift_m: [0.125, 0.22],
                 gps_drift_tau_s: 7, baro_rate_hz: 20, baro_noise_m: 0.1, baro_drift_m: 0.45,
-                baro_drift_tau_s: 18, accel_noise_m_s2: 0, fusion_bandwidth_rad_s: 0.5}
+                baro_drift_tau_s: 18, accel_noise_m_s2: 0, fusion_bandwidth_rad_s: 0.5,
+                attitude_drift_deg: [1, 1, 3], attitude_drift_tau_s: [3, 3, 10]}
                                      # hil/estimator.py: PX4 EKF2-like wander of the position
     gps: {fix_at_s: 0.0, lost_at_s: null, lost_duration_s: null}
     px4: {allocation: torque_authority, gyro_cutoff_hz: 0, dgyro_cutoff_hz: 0,
@@ -91,6 +92,10 @@ SCENARIO_SCHEMA: dict = {
                                   doc="accelerometer white noise in the prediction, std"),
         "fusion_bandwidth_rad_s": Field(float, min=0.05, max=20.0, default=0.5,
                                         doc="natural frequency of the fusion's correction loop"),
+        "attitude_drift_deg": Field(list, length=3, item=Field(float, min=0.0, max=30.0), default=[1.0, 1.0, 3.0],
+                                    doc="[roll, pitch, yaw] std of the attitude estimate's wander"),
+        "attitude_drift_tau_s": Field(list, length=3, item=Field(float, min=0.1, max=1e4),
+                                      default=[3.0, 3.0, 10.0], doc="their correlation times"),
     },
     "px4": {
         "allocation": Field(str, choices=("torque_authority", "geometry"), default="torque_authority",

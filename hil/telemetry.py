@@ -164,16 +164,17 @@ class Telemetry:
             ep, ev = plant.estimator.error_p, plant.estimator.error_v
             p0 = (x[0] + ep[0], x[1] + ep[1], x[2] + ep[2])
             v0 = (x[3] + ev[0], x[4] + ev[1], x[5] + ev[2])
+            q0 = plant.estimator.attitude(x[6:10])
         else:
-            p0, v0 = tuple(x[0:3]), tuple(x[3:6])
+            p0, v0, q0 = tuple(x[0:3]), tuple(x[3:6]), tuple(x[6:10])
         if not self._noisy:
             # plain tuples: every builder indexes them, and this runs ~300 times a second
             self._sample_t = t
-            self._sample = (p0, v0, tuple(x[6:10]), tuple(x[10:13]))
+            self._sample = (p0, v0, q0, tuple(x[10:13]))
             return self._sample
         p = np.array(p0)
         v = np.array(v0)
-        q = np.array(x[6:10])
+        q = np.array(q0)
         w = np.array(x[10:13])
         n = self.noise
         rng = self._rng

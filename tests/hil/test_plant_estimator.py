@@ -4,6 +4,7 @@ the estimate is the truth; the truth CSV keeps the truth."""
 from __future__ import annotations
 
 import csv
+import math
 
 import numpy as np
 import pytest
@@ -90,3 +91,30 @@ def test_a_bad_estimator_key_is_refused_with_the_key_named():
     with pytest.raises(ConfigError) as info:
         check_scenario({"estimator": {"gps_rate_hz": 0.0}}, "<test>")
     assert "estimator.gps_rate_hz" in info.value.key
+
+
+def test_the_attitude_estimate_wanders_by_about_a_degree_and_telemetry_carries_it():
+    # GIVEN px4-sih (EKF2 against SIH in the reference: ~1 deg roll / pitch, a few deg of heading)
+    from companion.core import quaternion as quat
+    plant = Plant(load_scenario("px4-sih"), seed=1)
+    gcs = mavlink.MAVLink(None, srcSystem=1, srcComponent=195)
+    for cmd, params in ((400, (1, 0, 0, 0, 0, 0, 0)), (22, (0, 0, 0, 0, float("nan"), float("nan"), float("nan")))):
+        plant.feed(gcs.command_long_encode(1, 1, cmd, 0, *params).pack(gcs))
+        plant.step(10)
+    errs = []
+    for _ in range(1500):
+        plant.step(40)
+        plant.take_output()
+        q_true = np.array(plant.x[6:10])
+        q_sent = np.array(plant.telemetry._measured()[2])
+        axis, angle = quat.to_axis_angle(quat.qcanonical(quat.qmul(quat.qconj(q_true), q_sent)))
+        errs.append(np.degrees(np.asarray(axis) * angle))
+    e = np.array(errs)[250:]
+    std = e.std(axis=0)
+    # THEN roll / pitch wander by about 1 deg and yaw by a few, never by white noise alone
+    assert 0.4 < std[0] < 2.0 and 0.4 < std[1] < 2.0 and 1.0 < std[2] < 6.0, std
+    assert all(correlation_time_s(e[:, i], 0.04) > 1.0 for i in range(3))
+    # AND the onboard controller flies on it (plant.est_q feeds the attitude loop), not on the truth
+    q_est = np.asarray(plant.est_q)
+    assert abs(float(q_est @ q_sent)) > math.cos(math.radians(0.25))
+    assert abs(float(q_est @ q_true)) < abs(float(q_est @ q_sent))
