@@ -408,7 +408,8 @@ def _tracking_iae(t, p, grid, P) -> dict:
 
 
 # ======================================================================== the companion's spiral
-def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None) -> dict:
+def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None,
+                fly_config: str | None = None) -> dict:
     rec_json = ref_dir / "spiral-attitude.json"
     try:
         rec = json.loads(rec_json.read_text())
@@ -424,6 +425,8 @@ def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None) 
             sc_file = sc_path(seed)
             cmd = [sys.executable, "-m", "companion", "fly", "--trajectory", "spiral", "--scenario",
                    str(sc_file), "--log-dir", str(base / f"seed{seed}"), "--json"]
+            if fly_config:
+                cmd += ["--config", fly_config]
             proc = subprocess.run(cmd, capture_output=True, text=True, cwd=_repo_root(), env=_env(),
                                   timeout=600)
             lines = [ln for ln in proc.stdout.strip().splitlines() if ln.startswith("{")]
@@ -503,6 +506,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--parts", default=",".join(PARTS), help=f"comma list of {', '.join(PARTS)} [all]")
     p.add_argument("--out", default=None, metavar="DIR", help="fidelity.json and figures here")
     p.add_argument("--json", action="store_true", help="the last line of stdout is JSON")
+    p.add_argument("--fly-config", default=None, metavar="FILE",
+                   help="companion.yaml for the spiral flights [the shipped one]")
     p.add_argument("--make-slice", default=None, metavar="DIR",
                    help="write the parts' topics of the reference's ULogs to DIR (for tests) and stop")
     return p
@@ -539,7 +544,7 @@ def run(args) -> int:
         if "native" in parts:
             result["native"] = part_native(ref, args.scenario, args.seeds)
         if "spiral" in parts:
-            result["spiral"] = part_spiral(ref, args.scenario, args.seeds, out_dir)
+            result["spiral"] = part_spiral(ref, args.scenario, args.seeds, out_dir, args.fly_config)
     except FidelityError as e:
         print(str(e), file=sys.stderr)
         return 2
