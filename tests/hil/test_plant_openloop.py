@@ -13,6 +13,7 @@ import pytest
 
 from companion.core import quaternion as quat
 from hil.openloop import InitialState, PlantResponse, SetpointStream, replay_open_loop
+from hil.scenario import check_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -26,8 +27,10 @@ def _roll_step(t0: float = 100.0, n: int = 200, roll_rad: float = 0.17, thrust: 
 def test_a_roll_step_is_followed_on_the_streams_clock_and_the_run_is_deterministic():
     s = _roll_step()
     init = InitialState([1.0, 2.0, -10.0])
-    a = replay_open_loop(s, init, "default", sample_hz=50.0, tail_s=0.5)
-    b = replay_open_loop(s, init, "default", sample_hz=50.0, tail_s=0.5)
+    # the Z410 on the truth (the default scenario's estimate would tilt it by its ~1 deg error)
+    ideal = check_scenario({"vehicle": "z410", "estimator": {"enabled": False}}, "<test>")
+    a = replay_open_loop(s, init, ideal, sample_hz=50.0, tail_s=0.5)
+    b = replay_open_loop(s, init, ideal, sample_hz=50.0, tail_s=0.5)
     assert a.setpoints_fed == len(s)
     assert a.t_s[0] == pytest.approx(100.0) and a.t_s[-1] == pytest.approx(s.t_s[-1] + 0.5, abs=0.021)
     assert set(a.mode) == {"Offboard"}
