@@ -580,6 +580,8 @@ def build_parser(load_fly: bool = False) -> argparse.ArgumentParser:
                                 "companion tune --help)", add_help=False)
     sub.add_parser("replay", help="replay a recorded flight through the service or into the "
                                   "plant (docs/replay.md; companion replay --help)", add_help=False)
+    sub.add_parser("fidelity", help="the plant against recorded PX4 SITL flights "
+                                    "(companion fidelity --help)", add_help=False)
 
     if load_fly:
         mod = importlib.import_module(FLY_MODULE)
@@ -610,6 +612,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "replay":
         from companion.replay import cli as replay_cli  # loaded only when asked for
         return int(replay_cli.main(argv[1:]))
+    if argv and argv[0] == "fidelity":
+        from companion import fidelity  # pyulog and the plant replays: only loaded when asked for
+        return int(fidelity.main(argv[1:]))
     if argv and argv[0] == "tune":
         from companion import tune  # the gain-design tool: only loaded when asked for
         try:

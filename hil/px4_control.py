@@ -34,7 +34,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.core.position_loop import bodyz_to_attitude, limit_tilt
 
 # Normalised torque 1.0 -> angular acceleration (rad/s^2). With PX4's MC_ROLLRATE_P = 0.15 this
 # is a rate-loop crossover near 15 rad/s, which is what PX4's defaults give an x500-size vehicle.
@@ -43,6 +42,86 @@ _AUTH = tuple(float(v) for v in TORQUE_AUTHORITY_RAD_S2)
 RATE_INTEGRATOR_LIMIT = 0.3          # PX4 MC_RR_INT_LIM (normalised torque)
 THR_XY_MARGIN = 0.3                  # PX4 MPC_THR_XY_MARG
 G = 9.80665                          # PX4 CONSTANTS_ONE_G (the controller's gravity)
+
+
+# ----------------------------------------------------------------------------------------------
+# PX4's position-control geometry (mc_pos_control/PositionControl/ControlMath.cpp), ported here so
+# that the code playing PX4 shares none of its geometry with the companion it is checking.
+
+_FLT_EPSILON = 1.1920929e-07
+
+
+def limit_tilt_px4(bz_x: float, bz_y: float, bz_z: float, max_angle_rad: float) -> tuple[float, float, float]:
+    """``ControlMath::limitTilt(body_unit, world_unit = (0, 0, 1), max_angle)``: the unit body z
+    axis rotated towards NED down, in the plane it spans with it, until at most ``max_angle_rad``
+    from it. PX4 rebuilds the vector in every case (cos(angle) down + sin(angle) along the
+    horizontal rejection); a vector with no horizontal part (straight up or down) is tilted
+    towards +x, as PX4 does (``rejection(0) = 1``)."""
+    dot = bz_z
+    angle = math.acos(min(max(dot, -1.0), 1.0))
+    angle = min(angle, max_angle_rad)
+    rx, ry, rz = bz_x, bz_y, bz_z - dot            # rejection = body - (body . world) world
+    if rx * rx + ry * ry + rz * rz < _FLT_EPSILON:
+        rx = 1.0
+    n = math.sqrt(rx * rx + ry * ry + rz * rz)
+    s, c = math.sin(angle) / n, math.cos(angle)
+    return s * rx, s * ry, c + s * rz
+
+
+def _quat_from_dcm(r) -> tuple[float, float, float, float]:
+    """PX4 matrix ``Quaternion(const Dcm &R)``: the four-branch conversion on the largest of the
+    trace and the diagonal (not made canonical; the attitude controller does that)."""
+    t = r[0][0] + r[1][1] + r[2][2]
+    if t > 0.0:
+        t = math.sqrt(1.0 + t)
+        w = 0.5 * t
+        t = 0.5 / t
+        return w, (r[2][1] - r[1][2]) * t, (r[0][2] - r[2][0]) * t, (r[1][0] - r[0][1]) * t
+    if r[0][0] > r[1][1] and r[0][0] > r[2][2]:
+        t = math.sqrt(1.0 + r[0][0] - r[1][1] - r[2][2])
+        x = 0.5 * t
+        t = 0.5 / t
+        return (r[2][1] - r[1][2]) * t, x, (r[1][0] + r[0][1]) * t, (r[0][2] + r[2][0]) * t
+    if r[1][1] > r[2][2]:
+        t = math.sqrt(1.0 - r[0][0] + r[1][1] - r[2][2])
+        y = 0.5 * t
+        t = 0.5 / t
+        return (r[0][2] - r[2][0]) * t, (r[1][0] + r[0][1]) * t, y, (r[2][1] + r[1][2]) * t
+    t = math.sqrt(1.0 - r[0][0] - r[1][1] + r[2][2])
+    z = 0.5 * t
+    t = 0.5 / t
+    return (r[1][0] - r[0][1]) * t, (r[0][2] + r[2][0]) * t, (r[2][1] + r[1][2]) * t, z
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _unit(a):
+    n = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    return (a[0] / n, a[1] / n, a[2] / n)
+
+
+def bodyz_to_attitude_px4(bz_x: float, bz_y: float, bz_z: float, yaw_sp: float) -> np.ndarray:
+    """``ControlMath::bodyzToAttitude(body_z, yaw_sp)``: the attitude [w, x, y, z] whose body z
+    axis is ``body_z`` (normalised; a zero vector counts as level) and whose body x axis is
+    ``y_C x body_z`` with ``y_C = (-sin yaw, cos yaw, 0)`` (the yaw direction turned by +90 deg),
+    flipped when upside down (nose kept to the front), and pointing down when the thrust lies in
+    the horizontal plane; body y = body z x body x; R = [x y z] as columns."""
+    body_z = (bz_x, bz_y, bz_z)
+    if bz_x * bz_x + bz_y * bz_y + bz_z * bz_z < _FLT_EPSILON:
+        body_z = (bz_x, bz_y, 1.0)
+    body_z = _unit(body_z)
+    y_c = (-math.sin(yaw_sp), math.cos(yaw_sp), 0.0)
+    body_x = _cross(y_c, body_z)
+    if body_z[2] < 0.0:
+        body_x = (-body_x[0], -body_x[1], -body_x[2])
+    if abs(body_z[2]) < 0.000001:
+        body_x = (0.0, 0.0, 1.0)
+    body_x = _unit(body_x)
+    body_y = _cross(body_z, body_x)
+    r = [[body_x[i], body_y[i], body_z[i]] for i in range(3)]
+    return np.array(_quat_from_dcm(r))
 
 
 def available_angular_accel_rad_s2(vehicle, allocation: np.ndarray) -> np.ndarray:
@@ -188,7 +267,7 @@ class PositionControl:
         bz = np.array([-acc[0], -acc[1], -z_specific_force])
         n = float(np.linalg.norm(bz))
         bz = bz / n if n > 1e-9 else np.array([0.0, 0.0, 1.0])
-        bx, by, bzz, _ = limit_tilt(bz[0], bz[1], bz[2], g.tilt_max_rad)
+        bx, by, bzz = limit_tilt_px4(bz[0], bz[1], bz[2], g.tilt_max_rad)
         bz = np.array([bx, by, bzz])
         thrust_ned_z = acc[2] * (g.thr_hover / G) - g.thr_hover
         cos_ned_body = max(bz[2], 1e-3)
@@ -274,27 +353,82 @@ class AttitudeControl:
         return np.array([min(max(rx, -m[0]), m[0]), min(max(ry, -m[1]), m[1]), min(max(rz, -m[2]), m[2])])
 
 
-class RateControl:
-    """PX4 ``RateControl``: body-rate PID (derivative on the measurement), normalised torque out."""
+class _LowPass2p:
+    """PX4 ``math::LowPassFilter2p`` (second-order Butterworth biquad) on three channels at once."""
 
-    def __init__(self, gains: Gains):
+    def __init__(self, sample_hz: float, cutoff_hz: float):
+        fr = sample_hz / cutoff_hz
+        ohm = math.tan(math.pi / fr)
+        c = 1.0 + 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm
+        self.b0 = ohm * ohm / c
+        self.b1 = 2.0 * self.b0
+        self.a1 = 2.0 * (ohm * ohm - 1.0) / c
+        self.a2 = (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c
+        self.d = None                           # (d1, d2) per channel
+
+    def apply(self, x0: float, x1: float, x2: float) -> tuple[float, float, float]:
+        b0, b1, a1, a2 = self.b0, self.b1, self.a1, self.a2
+        d = self.d
+        if d is None:                           # PX4 reset(): start at the steady state of x
+            k = 1.0 / (4.0 * b0)                # b0 + b1 + b2 = 4 b0
+            d = [x0 * k, x0 * k, x1 * k, x1 * k, x2 * k, x2 * k]
+        p1, p2, q1, q2, r1, r2 = d
+        e0 = x0 - p1 * a1 - p2 * a2
+        e1 = x1 - q1 * a1 - q2 * a2
+        e2 = x2 - r1 * a1 - r2 * a2
+        self.d = [e0, p1, e1, q1, e2, r1]
+        return ((e0 + p2) * b0 + p1 * b1, (e1 + q2) * b0 + q1 * b1, (e2 + r2) * b0 + r1 * b1)
+
+
+class RateControl:
+    """PX4 ``RateControl``: body-rate PID (derivative on the measurement), normalised torque out.
+
+    Optional input filtering as PX4's sensors/mc_rate_control do it (``filters``, Hz, 0 = off):
+    the gyro low-passed at IMU_GYRO_CUTOFF (P and I), its derivative at IMU_DGYRO_CUTOFF (D, both
+    second-order Butterworth), and the yaw torque through a first-order low pass at
+    MC_YAW_TQ_CUTOFF."""
+
+    def __init__(self, gains: Gains, filters: dict | None = None, rate_hz: float = 500.0):
         self.gains = gains
         self.integral = [0.0, 0.0, 0.0]
         self._last_rate = None
+        self._filters = dict(filters or {})
+        self._rate_hz = rate_hz
+        self._make_filters()
+
+    def _make_filters(self) -> None:
+        f, hz = self._filters, self._rate_hz
+        g = f.get("gyro_cutoff_hz", 0.0)
+        d = f.get("dgyro_cutoff_hz", 0.0)
+        y = f.get("yaw_torque_cutoff_hz", 0.0)
+        self._gyro_lp = _LowPass2p(hz, g) if 0.0 < g < hz / 2 else None
+        self._dgyro_lp = _LowPass2p(hz, d) if 0.0 < d < hz / 2 else None
+        self._yaw_alpha = (1.0 - math.exp(-2.0 * math.pi * y / hz)) if y > 0.0 else None
+        self._yaw_out = 0.0
 
     def reset(self) -> None:
         self.integral = [0.0, 0.0, 0.0]
+        self._make_filters()
 
     def update(self, rate_sp, rate, dt_s: float, landed: bool) -> tuple[float, float, float]:
         g = self.gains
-        last = self._last_rate if self._last_rate is not None else rate
-        self._last_rate = rate
+        raw = rate
+        if self._gyro_lp is not None:
+            rate = self._gyro_lp.apply(raw[0], raw[1], raw[2])
+        # the derivative of the raw gyro, low-passed on its own (PX4's angular acceleration), or,
+        # unfiltered, of the rate the P term sees
+        src = raw if self._dgyro_lp is not None else rate
+        last = self._last_rate if self._last_rate is not None else src
+        self._last_rate = src
+        deriv = ((src[0] - last[0]) / dt_s, (src[1] - last[1]) / dt_s, (src[2] - last[2]) / dt_s)
+        if self._dgyro_lp is not None:
+            deriv = self._dgyro_lp.apply(*deriv)
         kp, ki, kd = g.rate_p, g.rate_i, g.rate_d
         integ = self.integral
         out = [0.0, 0.0, 0.0]
         for i in (0, 1, 2):
             err = rate_sp[i] - rate[i]
-            out[i] = kp[i] * err + integ[i] - kd[i] * (rate[i] - last[i]) / dt_s
+            out[i] = kp[i] * err + integ[i] - kd[i] * deriv[i]
             if not landed:
                 # PX4: integrate less as the error grows (i_factor), limit the integrator
                 i_factor = 1.0 - (err * _I_FACTOR_SCALE) ** 2
@@ -302,6 +436,9 @@ class RateControl:
                     v = integ[i] + i_factor * ki[i] * err * dt_s
                     integ[i] = RATE_INTEGRATOR_LIMIT if v > RATE_INTEGRATOR_LIMIT else (
                         -RATE_INTEGRATOR_LIMIT if v < -RATE_INTEGRATOR_LIMIT else v)
+        if self._yaw_alpha is not None:
+            self._yaw_out += self._yaw_alpha * (out[2] - self._yaw_out)
+            out[2] = self._yaw_out
         return out[0], out[1], out[2]
 
 
@@ -313,7 +450,18 @@ class Cascade:
     a position/velocity/acceleration setpoint, an attitude + thrust setpoint, or body rates + thrust.
     """
 
-    def __init__(self, params_table, vehicle, mixer):
+    def __init__(self, params_table, vehicle, mixer, px4: dict | None = None, rate_hz: float = 500.0):
+        """``px4``: the scenario's ``px4`` block (``allocation``: ``torque_authority`` (default:
+        normalised torque -> a fixed angular acceleration, :data:`TORQUE_AUTHORITY_RAD_S2`) or
+        ``geometry`` (PX4's control allocation on the rotor geometry, :mod:`hil.px4_allocation`);
+        the rate loop's filter cut-offs)."""
+        px4 = dict(px4 or {})
+        self.allocation = None
+        if px4.get("allocation", "torque_authority") == "geometry":
+            from hil.px4_allocation import ControlAllocation
+            self.allocation = ControlAllocation(vehicle)
+        self._filters = {k: px4.get(k, 0.0) for k in ("gyro_cutoff_hz", "dgyro_cutoff_hz", "yaw_torque_cutoff_hz")}
+        self._rate_hz = rate_hz
         self.table = params_table
         self._version = -1
         self.vehicle = vehicle
@@ -323,7 +471,7 @@ class Cascade:
         self.gains = Gains.from_params(params_table)
         self.pos = PositionControl(self.gains)
         self.att = AttitudeControl(self.gains)
-        self.rate = RateControl(self.gains)
+        self.rate = RateControl(self.gains, self._filters, rate_hz)
         self.refresh_gains()
         # current setpoints
         self.q_d = np.array([1.0, 0.0, 0.0, 0.0])
@@ -351,7 +499,7 @@ class Cascade:
         yaw = yaw_sp if math.isfinite(yaw_sp) else yaw_now
         n = float(np.linalg.norm(thr))
         bz = -thr / n if n > 1e-9 else np.array([0.0, 0.0, 1.0])
-        self.q_d = bodyz_to_attitude(bz[0], bz[1], bz[2], yaw)
+        self.q_d = bodyz_to_attitude_px4(bz[0], bz[1], bz[2], yaw)
         self.thrust_norm = n
         self.yawspeed_ff = yawspeed_sp
         self.level = "attitude"
@@ -375,6 +523,18 @@ class Cascade:
         """Rate PID + mixer: rotor speed command (4 floats, rad/s)."""
         u = self.rate.update(self.rate_sp, omega, dt_s, landed)
         self.last_torque_norm = u
+        if self.allocation is not None:
+            # PX4: motor commands from the normalised torque and thrust; thrust linear in the command
+            c0, c1, c2, c3 = self.allocation.allocate(u[0], u[1], u[2], min(max(self.thrust_norm, 0.0), 1.0))
+            v = self.vehicle
+            wmax = v.rotor_max_rad_s
+            factor = max_thrust_n / v.max_thrust_n          # the battery's sag
+            # the rotor speed whose thrust is the command's fraction of the maximum (vehicle.py)
+            if v.linear_thrust:
+                k = wmax * factor
+                return k * c0, k * c1, k * c2, k * c3
+            sq = math.sqrt
+            return wmax * sq(factor * c0), wmax * sq(factor * c1), wmax * sq(factor * c2), wmax * sq(factor * c3)
         ix, iy, iz = self._inertia_f
         a = _AUTH
         p, q, r = omega[0], omega[1], omega[2]
