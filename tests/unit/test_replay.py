@@ -292,7 +292,10 @@ HAS_OPENLOOP = (REPO / "hil" / "openloop.py").exists()
                                              "not in this checkout")
 @pytest.mark.parametrize("name", ("spiral", "px4-sih-spiral-attitude"))
 def test_into_plant_prints_its_comparison(name, tmp_path):
-    proc = run_cli(FLIGHTS / name, "--into-plant", "--json", "--out", tmp_path)
+    # the project's own flights were flown on the plant before it had an estimator: their own plant
+    scenario = (("--scenario", REPO / "tests" / "data" / "scenarios" / "default-no-estimator.yaml")
+                if name == "spiral" else ())
+    proc = run_cli(FLIGHTS / name, "--into-plant", *scenario, "--json", "--out", tmp_path)
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["windows"] >= 10 and out["setpoints_fed"] > 1000
