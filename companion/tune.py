@@ -1,9 +1,12 @@
 #!/usr/bin/env python3
-"""Reproducible gain design for the three controllers of one vehicle (docs/tuning.md).
+"""Gain design for the three controllers of one vehicle, robust over a Monte-Carlo set (docs/tuning.md).
 
-    companion tune --vehicle paper              # print what it finds
-    companion tune --vehicle paper --write      # and write configs/gains/
-    companion tune --vehicle z410 --write       # configs/gains/z410-*.yaml
+    companion tune --vehicle paper                      # print what it finds
+    companion tune --vehicle paper --out candidates/    # write the three gain files there
+    companion tune --vehicle paper --write              # ... into configs/gains/
+    companion tune --vehicle z410 --scheduler tcp://HOST:8786   # on a running Dask cluster
+    companion tune --vehicle paper --evaluate fopid-splane,candidates/fopid-splane.yaml --mc-seed 1001
+    companion tune --bench                              # the default budget on 1 and 2 workers
 
 Procedure (each step printed; nothing is read from the test scenarios):
 
@@ -17,34 +20,46 @@ Procedure (each step printed; nothing is read from the test scenarios):
    ``frequency`` (default for the paper's vehicle, the Table-2 reproduction): Monje et al.'s
    frequency-domain design for the linearised loop ``A(s) e^(-sT) / s^2`` (crossover
    ``omega_a / 5``, 60 deg phase margin, flat phase at crossover, ``|T(j 10 wc)| <= -20 dB``,
-   ``|S(j wc / 10)| <= -20 dB``, ``ki = kp wc / 5``), see :func:`frequency_design`;
-   ``itae`` (default for the Z410, the vehicle that flies): ``kp, ki, kd, lambda, mu`` minimising
-   the ITAE (``integral t |e| dt`` summed over axes) of two TRAINING runs (:data:`TRAINING`:
-   other spirals, starts and seeds than the test scenarios) with Nelder-Mead from a PD a decade
-   below the attitude loop; orders kept in (0.7, 1.3), stiffness below a crossover of
-   ``omega_a / 3`` (``kp < (omega_a / 3)^2``, ``ki < (omega_a / 3)^3``, ``kd < 2 omega_a / 3``).
+   ``|S(j wc / 10)| <= -20 dB``, ``ki = kp wc / 5``), solved with scipy's Nelder-Mead, see
+   :func:`frequency_design`; ``optuna`` (default for the Z410, the vehicle that flies):
+   ``kp, ki, kd, lambda, mu`` minimising the Monte-Carlo cost (:mod:`companion.montecarlo`: IAE
+   plus control effort over conditions drawn around the vehicle file on the TRAINING runs) with
+   Optuna's TPE sampler (or CMA-ES); orders in (0, 2); gains > 0 on a log scale, the stiffness
+   below a crossover of ``omega_a / 3`` (``kp < (omega_a / 3)^2``, ``ki < (omega_a / 3)^3``,
+   ``kd < 2 omega_a / 3``).
 4. Position PID, the baseline: the same design with lambda = mu = 1.
 5. FOPID-S-plane: the FOPID gains of step 3 frozen, ``k1, k2, ks`` of the S-plane term found by
-   the ITAE search on the training runs; k1, k2 in (0.01, 100), ks in (2 %, 100 %) of the
-   position output limit.
+   the same Monte-Carlo search; k1, k2 in (0.01, 100), ks in (2 %, 100 %) of the position output
+   limit. This is the comparison's fairness rule, the same in both designs.
 
-The search is deterministic (fixed start, fixed seed, fixed evaluation count), so a rerun prints
-the same numbers on the same numpy.
+The simulations of steps 3-5 run on Dask distributed (:mod:`companion.cluster`: a local cluster of
+processes, or ``--scheduler``); each study is kept in an Optuna storage (SQLite by default), so an
+interrupted run resumes where it stopped and several machines can work one study through a
+shared storage. Trials are asked in fixed batches and told in trial order, so with one driver the
+result does not depend on the number of workers or on which finished first.
 """
 from __future__ import annotations
 
 import argparse
+import datetime
+import hashlib
+import json
 import math
+import os
+import shlex
+import subprocess
+import sys
+import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import yaml
 
-from companion import config
-from companion.core import simulate as sim
-from companion.core import trajectories
+from companion import config, montecarlo
 from companion.core.mixer import Mixer
+from companion.montecarlo import itae  # noqa: F401  (the earlier criterion; recorded per trial)
 
 
 #: loop settings per vehicle (gain file ``loop`` section) and why
@@ -99,57 +114,20 @@ TRAINING = {
 }
 
 #: how the FOPID (and the PID) alone are designed, per vehicle (see docs/tuning.md)
-DESIGN = {"paper": "frequency", "z410": "itae"}
+DESIGN = {"paper": "frequency", "z410": "optuna"}
 
 OMEGA_ATT = 6.5        # rad/s, PX4's MC_ROLL_P
 GL_MEMORY = 200        # GL samples of the position FOPID (2 s at 100 Hz)
 POS_OUTPUT_LIMIT = {"paper": 15.0, "z410": 8.0}  # m/s^2 per axis: about what the tilt limit leaves
 POS_INTEGRAL_LIMIT = 5.0  # m/s^2 per axis
-DIVERGED = 1e6
 
+#: the default budget: trials per simulated stage, Monte-Carlo conditions per trial, batch
+TRIALS, CONDITIONS, BATCH = 40, 4, 8
+MC_SEED, SAMPLER_SEED = 1, 0
+STORAGE = "sqlite:///companion-tune.sqlite3"
+ORDER_BOUNDS = (0.05, 1.95)   # lambda, mu of the Monte-Carlo search: inside (0, 2)
 
-# ------------------------------------------------------------------------------------------------
-def nelder_mead(f, x0, step, evals: int):
-    """Plain Nelder-Mead (no scipy in the venv), at most ``evals`` function evaluations."""
-    n = len(x0)
-    pts = [np.array(x0, dtype=float)]
-    for i in range(n):
-        p = np.array(x0, dtype=float)
-        p[i] += step[i]
-        pts.append(p)
-    vals = [f(p) for p in pts]
-    used = n + 1
-    while used < evals:
-        order = np.argsort(vals)
-        pts = [pts[i] for i in order]
-        vals = [vals[i] for i in order]
-        c = np.mean(pts[:-1], axis=0)
-        xr = c + (c - pts[-1])
-        fr = f(xr)
-        used += 1
-        if fr < vals[0]:
-            xe = c + 2.0 * (c - pts[-1])
-            fe = f(xe)
-            used += 1
-            pts[-1], vals[-1] = (xe, fe) if fe < fr else (xr, fr)
-        elif fr < vals[-2]:
-            pts[-1], vals[-1] = xr, fr
-        else:
-            xc = c + 0.5 * (pts[-1] - c)
-            fc = f(xc)
-            used += 1
-            if fc < vals[-1]:
-                pts[-1], vals[-1] = xc, fc
-            else:
-                for i in range(1, len(pts)):
-                    pts[i] = pts[0] + 0.5 * (pts[i] - pts[0])
-                    vals[i] = f(pts[i])
-                    used += 1
-    i = int(np.argmin(vals))
-    return pts[i], vals[i]
-
-
-ORDER_RANGE = (0.7, 1.3)   # lambda and mu: mildly fractional, around the integer PID
+ORDER_RANGE = (0.7, 1.3)   # lambda and mu of the frequency design: mildly fractional
 
 
 def _order(z: float) -> float:
@@ -161,16 +139,6 @@ def _order(z: float) -> float:
 def _order_inv(o: float) -> float:
     lo, hi = ORDER_RANGE
     return -math.log((hi - lo) / (o - lo) - 1.0)
-
-
-def _bounded(z: float, lo: float, hi: float) -> float:
-    """Unbounded -> (lo, hi) on a log scale."""
-    return math.exp(math.log(lo) + (math.log(hi) - math.log(lo)) / (1.0 + math.exp(-z)))
-
-
-def _bounded_inv(v: float, lo: float, hi: float) -> float:
-    u = (math.log(v) - math.log(lo)) / (math.log(hi) - math.log(lo))
-    return -math.log(1.0 / u - 1.0)
 
 
 def _r(x: float, digits: int = 4) -> float:
@@ -208,47 +176,6 @@ def attitude_design(vehicle) -> tuple[dict, str]:
     return spec, why
 
 
-def itae(t: np.ndarray, e: np.ndarray) -> float:
-    """ITAE, ``sum over axes of integral t |e_i| dt`` (trapezoid): the tuning criterion."""
-    y = t[:, None] * np.abs(e)
-    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)[:, None]))
-
-
-class Trainer:
-    """ITAE summed over the training runs for a position-controller spec (everything else fixed);
-    also keeps the total IAE (eq. 22) of the last evaluation for the log."""
-
-    def __init__(self, vehicle_name: str, attitude: dict):
-        self.vehicle = config.load_vehicle(config.resolve_preset("vehicles", vehicle_name))
-        self.runs_spec = []
-        for tr in TRAINING[vehicle_name]:
-            dist = config.load_disturbance_spec(config.resolve_preset("disturbances", tr["disturbance"]))
-            self.runs_spec.append((trajectories.build(tr["trajectory"]), dist, tr["seed"]))
-        self.loop = LOOP[vehicle_name][0]
-        self.attitude = attitude
-        self.runs = 0
-        self.last_iae = math.nan
-
-    def cost(self, position: dict) -> float:
-        total, iae = 0.0, 0.0
-        for traj, dist, seed in self.runs_spec:
-            self.runs += 1
-            try:
-                r = sim.simulate(self.vehicle, traj, position, self.attitude, dist, seed=seed,
-                                 loop=self.loop)
-            except (sim.SimulationDiverged, ValueError):
-                self.last_iae = math.nan
-                return DIVERGED
-            total += itae(r.t, r.error)
-            iae += float(r.metrics.iae_total)
-        self.last_iae = iae
-        return total
-
-    def report(self, position: dict) -> str:
-        c = self.cost(position)
-        return f"training ITAE {c:.1f} m s^2, IAE {self.last_iae:.2f} m s"
-
-
 def attitude_closed_loop(att: dict, motor_tau_s: float):
     """The attitude loop, linearised: the PID (with the rate feed-forward, so all three terms act
     on the error) around ``1 / (s^2 (tau s + 1))``; returns ``A(jw)`` = achieved / wanted tilt."""
@@ -269,6 +196,8 @@ def frequency_design(att: dict, motor_tau_s: float, rate_pos_hz: float, fraction
     ``ki = kp omega_c / 5``; among the designs that meet the specs the least fractional one
     (a small penalty on ``(lambda - 1)^2 + (mu - 1)^2``). ``fractional=False``: lambda = mu = 1
     (the PID meets crossover and margin; a flat phase needs the fractional orders)."""
+    from scipy import optimize
+
     A = attitude_closed_loop(att, motor_tau_s)
     delay = 1.5 / rate_pos_hz
     wa = att["kd"] / 2.0
@@ -302,7 +231,10 @@ def frequency_design(att: dict, motor_tau_s: float, rate_pos_hz: float, fraction
         p = unpack(x)
         mag, ph, slope, th, sl = specs(p)
         c = 100.0 * math.log(mag) ** 2 + 100.0 * (ph - (-math.pi + pm)) ** 2 + 10.0 * slope ** 2
-        c += 10.0 * max(0.0, th + 20.0) ** 2 + 10.0 * max(0.0, sl + 20.0) ** 2
+        c += 10.0 * max(0.0, th + 20.0) ** 2
+        # the FOPID: |S(j wc / 10)| on its bound (four specs for four unknowns, an isolated
+        # solution); the PID (two unknowns): below it
+        c += 10.0 * ((sl + 20.0) if fractional else max(0.0, sl + 20.0)) ** 2
         return c + 1e-3 * ((p[3] - 1.0) ** 2 + (p[4] - 1.0) ** 2)
 
     x0 = [math.log(wc * wc / 2.0), math.log(1.5 * wc), _order_inv(0.95), _order_inv(0.95)]
@@ -311,9 +243,12 @@ def frequency_design(att: dict, motor_tau_s: float, rate_pos_hz: float, fraction
     best = None
     for scale in (1.0, 0.5, 2.0):
         start = np.array(x0) + math.log(scale) * np.array([1.0, 1.0, 0.0, 0.0][:len(x0)])
-        x, v = nelder_mead(cost, start, [0.5] * len(x0), 4000)
-        if best is None or v < best[1]:
-            best = (x, v)
+        simplex = np.vstack([start, start + 0.5 * np.eye(len(x0))])
+        r = optimize.minimize(cost, start, method="Nelder-Mead",
+                              options={"initial_simplex": simplex, "maxfev": 4000,
+                                       "xatol": 1e-9, "fatol": 1e-12})
+        if best is None or r.fun < best[1]:
+            best = (r.x, float(r.fun))
     p = unpack(best[0])
     mag, ph, slope, th, sl = specs(p)
     log(f"    frequency design omega_c {wc:.3g} rad/s: |L| {mag:.3f}, phase margin "
@@ -333,105 +268,344 @@ def pid_spec(kp, ki, kd, output_limit: float) -> dict:
             "integral_limit": POS_INTEGRAL_LIMIT, "output_limit": output_limit}
 
 
-def tune(vehicle_name: str, evals: int, design: str, log=print) -> dict:
+# ------------------------------------------------------------------------------------------------
+# The Monte-Carlo search (Optuna) on Dask
+# ------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Param:
+    """One searched parameter: bounds and whether it is searched on a log scale."""
+
+    name: str
+    lo: float
+    hi: float
+    log: bool = True
+
+
+@dataclass
+class Search:
+    """Everything one tuning run shares between its stages."""
+
+    vehicle_name: str
+    conditions: list
+    attitude: dict
+    loop: dict
+    client: object
+    storage: str
+    sampler: str = "tpe"
+    seed: int = SAMPLER_SEED
+    trials: int = TRIALS
+    batch: int = BATCH
+    effort_weight: float = montecarlo.EFFORT_WEIGHT
+    study_prefix: str | None = None
+    progress: bool = True
+    log: object = print
+    mc: dict = field(default_factory=dict)          # how the conditions were drawn (recorded)
+
+
+def gain_space(att: dict, fractional: bool) -> tuple[list[Param], dict]:
+    """The FOPID's (or, ``fractional=False``, the PID's) bounds and start: a PD placed a decade
+    below the attitude loop (``omega_p = omega_a / 10``), a small integral, orders 0.9."""
+    wa = att["kd"] / 2.0
+    wp = wa / 10.0
+    space = [Param("kp", 1e-4, (wa / 3.0) ** 2), Param("ki", 1e-6, (wa / 3.0) ** 3),
+             Param("kd", 1e-3, 2.0 * wa / 3.0)]
+    x0 = {"kp": wp * wp, "ki": 0.05 * wp ** 3, "kd": 2.0 * wp}
+    if fractional:
+        space += [Param("lam", *ORDER_BOUNDS, log=False), Param("mu", *ORDER_BOUNDS, log=False)]
+        x0.update(lam=0.9, mu=0.9)
+    return space, x0
+
+
+def splane_space(fopid: dict, ulim: float) -> tuple[list[Param], dict]:
+    """k1, k2 in (0.01, 100) (1/m, s/m), ks in (2 %, 100 %) of the output limit; start: the
+    S-plane's small-signal PD a quarter of the FOPID's (``ks k1 / 2 = kp / 4``,
+    ``k2 / k1 = kd / kp``), saturating at a quarter of the output limit."""
+    ks0 = 0.25 * ulim
+    k10 = fopid["kp"] / 2.0 / ks0
+    x0 = {"k1": k10, "k2": k10 * fopid["kd"] / fopid["kp"], "ks": ks0}
+    x0 = {k: min(max(v, lo), hi) for (k, v), (lo, hi) in
+          zip(x0.items(), ((0.01, 100.0), (0.01, 100.0), (0.02 * ulim, ulim)))}
+    return [Param("k1", 0.01, 100.0), Param("k2", 0.01, 100.0), Param("ks", 0.02 * ulim, ulim)], x0
+
+
+def _digest(obj) -> str:
+    return hashlib.sha1(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:10]
+
+
+def _sampler(kind: str, seed: int, batch: int):
+    """TPE (the default: Optuna's choice for budgets of tens to hundreds of trials; with the
+    constant liar for the trials in flight) or CMA-ES (for budgets of hundreds and more; its
+    population is the batch, at least 4; it starts at the centre of the box, the log-scale
+    centre for the gains)."""
+    import optuna
+
+    if kind == "cmaes":
+        return optuna.samplers.CmaEsSampler(seed=seed, popsize=max(4, batch))
+    return optuna.samplers.TPESampler(seed=seed, n_startup_trials=max(2, batch),
+                                      multivariate=True, constant_liar=True)
+
+
+def evaluate_on_set(client, conditions: list, position: dict, attitude: dict, loop: dict,
+                    effort_weight: float, bar=None) -> dict:
+    """One gain set on every condition, in parallel: the mean cost, IAE, effort and ITAE, how
+    many runs diverged, and which workers evaluated."""
+    from distributed import as_completed
+
+    futures = [client.submit(montecarlo.evaluate, c, position, attitude, loop, effort_weight,
+                             pure=False) for c in conditions]
+    return _summarise(_collect(futures, as_completed, bar))
+
+
+def _collect(futures, as_completed, bar) -> list[dict]:
+    out = []
+    for f in as_completed(futures):
+        out.append(f.result())
+        if bar is not None:
+            bar.update(1)
+    return sorted(out, key=lambda r: r["index"])
+
+
+def _summarise(rows: list[dict]) -> dict:
+    ok = [r for r in rows if r["diverged"] is None]
+
+    def mean(k):
+        return float(np.mean([r[k] for r in ok])) if ok else math.nan
+    return {"cost": float(np.mean([r["cost"] for r in rows])), "iae": mean("iae"),
+            "effort": mean("effort"), "itae": mean("itae"),
+            "diverged": sum(r["diverged"] is not None for r in rows), "runs": len(rows),
+            "workers": sorted({r["worker"] for r in rows}),
+            "per_condition": [r["cost"] for r in rows]}
+
+
+def _bar(total: int, desc: str, enabled: bool):
+    from tqdm import tqdm
+
+    # on a terminal only (disable=None), on stderr
+    return tqdm(total=total, desc=desc, unit="sim", disable=None if enabled else True,
+                file=sys.stderr, dynamic_ncols=True)
+
+
+def run_stage(search: Search, stage: str, space: list[Param], x0: dict, make_spec,
+              fixed: dict | None = None) -> dict:
+    """One Optuna study: ``make_spec(params)`` -> position spec, evaluated on every condition;
+    ``search.trials`` completed trials in the study (counting those of earlier or other runs).
+    Returns the best trial's params, spec, summary and the study's provenance."""
+    import optuna
+    from distributed import as_completed
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    dists = {p.name: optuna.distributions.FloatDistribution(p.lo, p.hi, log=p.log) for p in space}
+    key = {"stage": stage, "conditions": search.conditions, "attitude": search.attitude,
+           "loop": search.loop, "fixed": fixed, "space": [vars(p) for p in space], "x0": x0,
+           "effort_weight": search.effort_weight, "sampler": search.sampler, "seed": search.seed,
+           "batch": search.batch}
+    name = f"{search.study_prefix or search.vehicle_name}-{stage}-{_digest(key)}"
+    study = optuna.create_study(study_name=name, storage=search.storage, direction="minimize",
+                                sampler=_sampler(search.sampler, search.seed, search.batch),
+                                load_if_exists=True)
+    if not study.user_attrs:
+        study.set_user_attr("companion", {"vehicle": search.vehicle_name, "stage": stage,
+                                          "mc": search.mc, "fixed": fixed,
+                                          "effort_weight": search.effort_weight,
+                                          "sampler": search.sampler, "seed": search.seed,
+                                          "batch": search.batch})
+        study.set_user_attr("conditions", search.conditions)
+
+    def complete():
+        return [t for t in study.get_trials(deepcopy=False)
+                if t.state == optuna.trial.TrialState.COMPLETE]
+
+    done = len(complete())
+    m = len(search.conditions)
+    search.log(f"    study {name} in {search.storage}: {done} of {search.trials} trials done, "
+               f"{m} conditions each")
+    bar = _bar(max(0, search.trials - done) * m, stage, search.progress)
+    workers = set()
+    try:
+        while done < search.trials:
+            if done == 0 and not study.trials:
+                study.enqueue_trial({k: float(v) for k, v in x0.items()})
+                k = 1            # the start point alone, then the sampler's batches
+            else:
+                k = min(search.batch, search.trials - done)
+            trials = [study.ask(dists) for _ in range(k)]
+            futures, owner = [], {}
+            try:
+                for tr in trials:
+                    spec = make_spec(tr.params)
+                    for c in search.conditions:
+                        f = search.client.submit(montecarlo.evaluate, c, spec, search.attitude,
+                                                 search.loop, search.effort_weight, pure=False)
+                        futures.append(f)
+                        owner[f.key] = tr.number
+                results: dict[int, list] = {tr.number: [] for tr in trials}
+                for f in as_completed(futures):
+                    results[owner[f.key]].append(f.result())
+                    bar.update(1)
+            except BaseException:
+                for tr in trials:
+                    study.tell(tr, state=optuna.trial.TrialState.FAIL)
+                for f in futures:
+                    f.cancel()
+                raise
+            for tr in trials:            # in trial order: the same result whoever finished first
+                s = _summarise(sorted(results[tr.number], key=lambda r: r["index"]))
+                workers.update(s["workers"])
+                for a in ("iae", "effort", "itae", "diverged", "workers"):
+                    tr.set_user_attr(a, s[a])
+                study.tell(tr, s["cost"])
+            done = len(complete())
+            best = study.best_trial
+            bar.write(f"    {stage}: {done}/{search.trials} trials, best #{best.number} "
+                      f"cost {best.value:.2f}") if not bar.disable else None
+    finally:
+        bar.close()
+    best = study.best_trial
+    spec = make_spec(best.params)
+    found = {"stage": stage, "params": dict(best.params), "spec": spec, "cost": float(best.value),
+             "iae": best.user_attrs.get("iae"), "effort": best.user_attrs.get("effort"),
+             "diverged": best.user_attrs.get("diverged"), "trial": best.number,
+             "study": name, "storage": search.storage, "trials": done,
+             "workers": sorted(workers)}
+    search.log(f"    best trial #{best.number} of {done}: cost {best.value:.3f} (IAE "
+               f"{found['iae']:.3f} m s, effort {found['effort']:.1f} m^2/s^3, "
+               f"{found['diverged']} of {m} diverged): {spec}")
+    return found
+
+
+def load_runs(vehicle_name: str) -> list[tuple[dict, dict]]:
+    """The TRAINING runs as (trajectory spec, disturbance mapping) pairs."""
+    return [(tr["trajectory"],
+             config.load_disturbance_spec(config.resolve_preset("disturbances", tr["disturbance"])))
+            for tr in TRAINING[vehicle_name]]
+
+
+def mc_set(vehicle_name: str, n: int, mc_seed: int, duration_s: float | None) -> tuple[list, dict]:
+    """The Monte-Carlo conditions of a vehicle (on its TRAINING runs) and how they were drawn."""
+    vehicle = config.load_vehicle(config.resolve_preset("vehicles", vehicle_name))
+    conds = montecarlo.draw_conditions(vehicle.to_mapping(), load_runs(vehicle_name), n, mc_seed,
+                                       duration_s=duration_s)
+    return conds, {"n": n, "mc_seed": mc_seed, "duration_s": duration_s,
+                   "spread": montecarlo.DEFAULT_SPREAD,
+                   "runs": [{"trajectory": t["trajectory"], "disturbance": t["disturbance"]}
+                            for t in TRAINING[vehicle_name]]}
+
+
+def tune(vehicle_name: str, design: str, search_args: dict, log=print) -> dict:
+    """Steps 1-5 (module docstring) on the client in ``search_args["client"]``; returns the three
+    position specs, the shared attitude spec and each one's provenance."""
     t0 = time.perf_counter()
     vehicle = config.load_vehicle(config.resolve_preset("vehicles", vehicle_name))
     att, why = attitude_design(vehicle)
-    log(f"[1] loop settings: {LOOP[vehicle_name][0]}")
+    loop = dict(LOOP[vehicle_name][0])
+    log(f"[1] loop settings: {loop}")
     log(f"[2] attitude PID: {att}  ({why})")
-    tr = Trainer(vehicle_name, att)
-    for t in TRAINING[vehicle_name]:
-        log(f"    training run: {t}")
-
+    conds, mc = mc_set(vehicle_name, search_args.pop("conditions"), search_args.pop("mc_seed"),
+                       search_args.pop("duration_s"))
+    for c in conds:
+        log(f"    condition {c['index']}: seed {c['seed']}, {c['duration_s']:g} s, "
+            + ", ".join(f"{k} {v:.3g}" for k, v in c["draw"].items()))
+    search = Search(vehicle_name, conds, att, loop, log=log, mc=mc, **search_args)
     ulim = POS_OUTPUT_LIMIT[vehicle_name]
+    prov = {}
+
+    def measured(stage, spec):
+        bar = _bar(len(conds), stage, search.progress)
+        try:
+            s = evaluate_on_set(search.client, conds, spec, att, loop, search.effort_weight, bar)
+        finally:
+            bar.close()
+        log(f"    on the Monte-Carlo set: cost {s['cost']:.3f} (IAE {s['iae']:.3f} m s, "
+            f"{s['diverged']} of {s['runs']} diverged)")
+        return {"stage": stage, "cost": s["cost"], "iae": s["iae"], "effort": s["effort"],
+                "diverged": s["diverged"], "design": "frequency domain (no simulation)"}
+
     if design == "frequency":
         log("[3] FOPID alone, frequency-domain design:")
         fopid = fopid_spec(*frequency_design(att, vehicle.motor_tau_s, 100.0, True, log), ulim)
-        rep_f = tr.report(fopid)
-        log(f"    {fopid}  {rep_f}")
+        log(f"    {fopid}")
+        prov["fopid"] = measured("fopid", fopid)
         log("[4] PID, the same specs with lambda = mu = 1:")
         kp, ki, kd, _, _ = frequency_design(att, vehicle.motor_tau_s, 100.0, False, log)
         pid = pid_spec(kp, ki, kd, ulim)
-        rep_p = tr.report(pid)
-        log(f"    {pid}  {rep_p}")
+        log(f"    {pid}")
+        prov["pid"] = measured("pid", pid)
     else:
-        # start: PD placed a decade below the attitude loop (omega_p = omega_a / 10), small integral;
-        # the stiffness kept below a crossover of omega_a / 3 (kp < (omega_a / 3)^2,
-        # kd < 2 omega_a / 3): the simulation has no position-estimate noise, a real vehicle has
-        wa = att["kd"] / 2.0
-        wp = wa / 10.0
-        kpb, kib, kdb = (1e-4, (wa / 3.0) ** 2), (1e-6, (wa / 3.0) ** 3), (1e-3, 2.0 * wa / 3.0)
-        x0 = [_bounded_inv(wp * wp, *kpb), _bounded_inv(0.05 * wp ** 3, *kib),
-              _bounded_inv(2.0 * wp, *kdb), _order_inv(0.9), _order_inv(0.9)]
+        log("[3] FOPID alone, Monte-Carlo search:")
+        space, x0 = gain_space(att, True)
+        prov["fopid"] = run_stage(search, "fopid", space, x0,
+                                  lambda p: fopid_spec(p["kp"], p["ki"], p["kd"], p["lam"],
+                                                       p["mu"], ulim))
+        fopid = prov["fopid"]["spec"]
+        log("[4] PID, Monte-Carlo search:")
+        space, x0 = gain_space(att, False)
+        prov["pid"] = run_stage(search, "pid", space, x0,
+                                lambda p: pid_spec(p["kp"], p["ki"], p["kd"], ulim))
+        pid = prov["pid"]["spec"]
 
-        def gains(x):
-            return _bounded(x[0], *kpb), _bounded(x[1], *kib), _bounded(x[2], *kdb)
-
-        def f_fopid(x):
-            return tr.cost(fopid_spec(*gains(x), _order(x[3]), _order(x[4]), ulim))
-
-        xf, _ = nelder_mead(f_fopid, x0, [0.5, 1.0, 0.5, 1.0, 1.0], evals)
-        fopid = fopid_spec(*gains(xf), _order(xf[3]), _order(xf[4]), ulim)
-        rep_f = tr.report(fopid)
-        log(f"[3] FOPID alone, ITAE search: {fopid}  {rep_f}")
-
-        def f_pid(x):
-            return tr.cost(pid_spec(*gains(x), ulim))
-
-        xp, _ = nelder_mead(f_pid, x0[:3], [0.5, 1.0, 0.5], max(12, (evals * 3) // 5))
-        pid = pid_spec(*gains(xp), ulim)
-        rep_p = tr.report(pid)
-        log(f"[4] PID, ITAE search: {pid}  {rep_p}")
-
-    # bounds: k1, k2 in (0.01, 100) (1/m, s/m), ks in (2 %, 100 %) of the output limit
-    kb, sb = (0.01, 100.0), (0.02 * ulim, ulim)
-
-    def splane(x):
-        return dict(fopid, type="fopid-splane", k1=_r(_bounded(x[0], *kb)), k2=_r(_bounded(x[1], *kb)),
-                    ks=_r(_bounded(x[2], *sb)))
-
-    # start: the S-plane's small-signal PD equal to a quarter of the FOPID's (ks k1 / 2 = kp / 4,
-    # k2 / k1 = kd / kp), saturating at ks = a quarter of the output limit
-    ks0 = 0.25 * ulim
-    k10 = fopid["kp"] / 2.0 / ks0
-    k20 = k10 * fopid["kd"] / fopid["kp"]
-    xs, vs = nelder_mead(lambda x: tr.cost(splane(x)),
-                         [_bounded_inv(k10, *kb), _bounded_inv(k20, *kb), _bounded_inv(ks0, *sb)],
-                         [1.0, 1.0, 1.0], max(12, (evals * 3) // 5))
-    fs = splane(xs)
-    rep_s = tr.report(fs)
-    log(f"[5] FOPID-S-plane (FOPID frozen): k1 {fs['k1']}, k2 {fs['k2']}, ks {fs['ks']}  {rep_s}")
-    log(f"    {tr.runs} training runs, {time.perf_counter() - t0:.0f} s")
+    log("[5] FOPID-S-plane, the FOPID frozen, Monte-Carlo search of k1, k2, ks:")
+    space, x0 = splane_space(fopid, ulim)
+    prov["fopid-splane"] = run_stage(
+        search, "splane", space, x0,
+        lambda p: dict(fopid, type="fopid-splane", k1=_r(p["k1"]), k2=_r(p["k2"]), ks=_r(p["ks"])),
+        fixed=fopid)
+    fs = prov["fopid-splane"]["spec"]
+    log(f"    {time.perf_counter() - t0:.0f} s")
     return {"attitude": att, "attitude_why": why, "pid": pid, "fopid": fopid, "fopid-splane": fs,
-            "training": {"pid": rep_p, "fopid": rep_f, "fopid-splane": rep_s}, "runs": tr.runs,
-            "design": design}
+            "provenance": prov, "design": design, "mc": mc, "sampler": search.sampler,
+            "seed": search.seed, "batch": search.batch, "effort_weight": search.effort_weight,
+            "seconds": time.perf_counter() - t0}
 
 
-def write(vehicle_name: str, found: dict, evals: int) -> list[Path]:
+def _provenance_lines(found: dict, name: str, argv: list[str]) -> list[str]:
+    p = found["provenance"][name]
+    mc = found["mc"]
+    when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    lines = [f"# Written {when} by: companion tune {shlex.join(argv)}"]
+    if "study" in p:
+        import optuna
+
+        lines.append(f"# Optimiser: Optuna {optuna.__version__}, {found['sampler']} sampler (seed "
+                     f"{found['seed']}, batches of {found['batch']}); study '{p['study']}' in "
+                     f"{p['storage']}")
+        lines.append(f"# Budget: {p['trials']} trials x {mc['n']} Monte-Carlo conditions; best "
+                     f"trial #{p['trial']}")
+    else:
+        lines.append(f"# Design: {p['design']}")
+    lines.append(f"# Monte-Carlo set: mc-seed {mc['mc_seed']}, {mc['n']} conditions on the training "
+                 f"runs, {mc['duration_s'] or 'full'} s each; spread {json.dumps(mc['spread'])}")
+    lines.append(f"# Cost: mean over the set of IAE + {found['effort_weight']:g} x integral |u|^2 dt "
+                 f"= {p['cost']:.4f} (IAE {p['iae']:.4f} m s, effort {p['effort']:.2f} m^2/s^3, "
+                 f"{p['diverged']} diverged)")
+    return lines
+
+
+def write(vehicle_name: str, found: dict, argv: list[str], out_dir: Path) -> list[Path]:
+    """The three gain files, their provenance as comments, into ``out_dir``."""
     prefix = "" if vehicle_name == "paper" else f"{vehicle_name}-"
     loop, loop_why = LOOP[vehicle_name]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    freq = found["design"] == "frequency"
     paths = []
     for name in ("pid", "fopid", "fopid-splane"):
-        path = config.CONFIG_DIR / "gains" / f"{prefix}{name}.yaml"
+        path = out_dir / f"{prefix}{name}.yaml"
         head = [
             f"# {prefix}{name}: gains for the '{vehicle_name}' vehicle, written by companion tune",
-            f"#   companion tune --vehicle {vehicle_name} --design {found['design']} "
-            f"--evals {evals} --write",
+            *_provenance_lines(found, name, argv),
             "# (docs/tuning.md). Attitude: the same integer PID in all three files, "
             f"{found['attitude_why']}.",
             "# Position: " + {
                 "pid": ("PID: the frequency-domain specs of the FOPID with lambda = mu = 1."
-                        if found["design"] == "frequency" else
-                        "PID (lambda = mu = 1) minimising the training runs' ITAE."),
+                        if freq else "PID (lambda = mu = 1) minimising the Monte-Carlo cost."),
                 "fopid": ("FOPID (eqs. 16-17) on its own: frequency-domain design (crossover omega_a / 5, "
                           "60 deg phase margin, flat phase, noise and disturbance bounds)."
-                          if found["design"] == "frequency" else
-                          "FOPID (eqs. 16-17) minimising the training runs' ITAE on its own."),
+                          if freq else
+                          "FOPID (eqs. 16-17) minimising the Monte-Carlo cost on its own."),
                 "fopid-splane": "exactly the FOPID gains of fopid.yaml plus the S-plane term (eq. 18), "
                                 "k1, k2, ks found with the FOPID frozen.",
             }[name],
             *[f"# Training run (not the test scenario): {tr}" for tr in TRAINING[vehicle_name]],
-            f"# Criterion: ITAE summed over the training runs; {found['training'][name]}.",
             f"# Loop: {loop_why}",
         ]
         doc = {"notes": f"companion tune --vehicle {vehicle_name}: {name} (docs/tuning.md)",
@@ -443,19 +617,212 @@ def write(vehicle_name: str, found: dict, evals: int) -> list[Path]:
     return paths
 
 
-def main(argv=None) -> int:
+# ------------------------------------------------------------------------------------------------
+# Held-out evaluation and the benchmark
+# ------------------------------------------------------------------------------------------------
+
+def evaluate_files(vehicle_name: str, names: list[str], client, n: int, mc_seed: int,
+                   duration_s: float | None, effort_weight: float, progress: bool, log=print) -> list[dict]:
+    """Each gain file (preset or path) on one Monte-Carlo set of the vehicle."""
+    conds, _ = mc_set(vehicle_name, n, mc_seed, duration_s)
+    vehicle = config.load_vehicle(config.resolve_preset("vehicles", vehicle_name))
+    rows = []
+    for name in names:
+        path = config.resolve_preset("gains", name)
+        g = config.load_gains(path)
+        config.check_loop_for_vehicle(g, vehicle, path)
+        bar = _bar(len(conds), Path(str(name)).stem, progress)
+        try:
+            s = evaluate_on_set(client, conds, g["position"], g["attitude"], g["loop"],
+                                effort_weight, bar)
+        finally:
+            bar.close()
+        rows.append({"gains": str(name), **s})
+    base = rows[0]["cost"]
+    log(f"{vehicle_name}: {n} Monte-Carlo conditions, mc-seed {mc_seed}, "
+        f"{duration_s or 'full'} s each; cost = IAE + {effort_weight:g} x effort")
+    log(f"{'gains':<40}{'cost':>11}{'IAE':>11}{'effort':>10}{'diverged':>10}{'/ first':>9}")
+    for r in rows:
+        log(f"{r['gains']:<40}{r['cost']:>11.3f}{r['iae']:>11.3f}{r['effort']:>10.1f}"
+            f"{r['diverged']:>10d}{r['cost'] / base:>9.3f}")
+    return rows
+
+
+def _load() -> str:
+    """The machine's load, as ``uptime`` prints it."""
+    try:
+        return subprocess.run(["uptime"], capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "load average: " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def bench(vehicle_name: str, design: str, workers_list: list[int], search_args: dict,
+          log=print) -> dict:
+    """The same tuning run (fresh SQLite studies) on a local cluster of each worker count: wall
+    time of each, speedup over the first, the machine's load before and after each."""
+    from companion import cluster
+
+    rows = []
+    for w in workers_list:
+        with tempfile.TemporaryDirectory(prefix="companion-tune-bench-") as tmp:
+            args = dict(search_args, storage=f"sqlite:///{tmp}/bench.sqlite3", progress=False)
+            before = _load()
+            t0 = time.perf_counter()
+            with cluster.client(workers=w) as c:
+                found = tune(vehicle_name, design, dict(args, client=c), log=lambda *_: None)
+            wall = time.perf_counter() - t0
+            after = _load()
+        fs = found["provenance"]["fopid-splane"]
+        rows.append({"workers": w, "wall_s": wall, "load_before": before, "load_after": after,
+                     "best_cost": fs["cost"], "workers_used": len(fs["workers"]),
+                     "simulations": sum(p.get("trials", 1) for p in found["provenance"].values())
+                     * found["mc"]["n"]})
+        log(f"{w} worker(s): {wall:.1f} s wall, best S-plane cost {fs['cost']:.4f}, "
+            f"{rows[-1]['workers_used']} worker(s) evaluated")
+        log(f"    before: {before}")
+        log(f"    after:  {after}")
+    for r in rows:
+        r["speedup"] = rows[0]["wall_s"] / r["wall_s"]
+    log(f"{'workers':>8}{'wall (s)':>10}{'speedup':>9}")
+    for r in rows:
+        log(f"{r['workers']:>8}{r['wall_s']:>10.1f}{r['speedup']:>9.2f}")
+    return {"bench": "tune", "vehicle": vehicle_name, "design": design,
+            "trials": search_args["trials"], "conditions": search_args["conditions"],
+            "duration_s": search_args["duration_s"], "cores": os.cpu_count(), "runs": rows}
+
+
+# ------------------------------------------------------------------------------------------------
+# Command line
+# ------------------------------------------------------------------------------------------------
+
+def _int_at_least(lo: int):
+    def conv(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"a whole number >= {lo}, got {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"a whole number >= {lo}, got {text!r}")
+        return v
+    return conv
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"a positive number, got {text!r}")
+    return v
+
+
+def _non_negative(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (v >= 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"a number >= 0, got {text!r}")
+    return v
+
+
+def _worker_list(text: str) -> list[int]:
+    conv = _int_at_least(1)
+    return [conv(x) for x in text.split(",") if x.strip()]
+
+
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="companion tune", description=__doc__.splitlines()[0])
     ap.add_argument("--vehicle", choices=sorted(LOOP), default="paper")
-    ap.add_argument("--evals", type=int, default=50,
-                    help="Nelder-Mead evaluations for the FOPID (the S-plane and PID searches get 3/5 of it) [50]")
-    ap.add_argument("--design", choices=("frequency", "itae"), default=None,
-                    help="how the FOPID / PID alone are designed [paper: frequency, z410: itae]")
-    ap.add_argument("--write", action="store_true", help="write configs/gains/[<vehicle>-]{pid,fopid,fopid-splane}.yaml")
-    args = ap.parse_args(argv)
-    found = tune(args.vehicle, args.evals, args.design or DESIGN[args.vehicle])
-    if args.write:
-        for p in write(args.vehicle, found, args.evals):
-            print(f"wrote {p}")
+    ap.add_argument("--design", choices=("frequency", "optuna"), default=None,
+                    help="how the FOPID / PID alone are designed [paper: frequency, z410: optuna]")
+    ap.add_argument("--trials", type=_int_at_least(1), default=TRIALS,
+                    help="completed trials per searched stage, in the study [%(default)s]")
+    ap.add_argument("--conditions", type=_int_at_least(1), default=CONDITIONS,
+                    help="Monte-Carlo conditions per trial [%(default)s]")
+    ap.add_argument("--mc-seed", type=_int_at_least(0), default=MC_SEED,
+                    help="seed of the Monte-Carlo conditions [%(default)s]")
+    ap.add_argument("--duration", type=_positive, default=None, metavar="S",
+                    help="simulated seconds per run [the training run's 30 s]")
+    ap.add_argument("--sampler", choices=("tpe", "cmaes"), default="tpe",
+                    help="Optuna sampler [%(default)s]")
+    ap.add_argument("--seed", type=_int_at_least(0), default=SAMPLER_SEED,
+                    help="the sampler's seed [%(default)s]")
+    ap.add_argument("--batch", type=_int_at_least(1), default=BATCH,
+                    help="trials asked at a time (TPE's random start, CMA-ES's population) "
+                         "[%(default)s]")
+    ap.add_argument("--effort-weight", type=_non_negative, default=montecarlo.EFFORT_WEIGHT,
+                    help="weight of integral |u|^2 dt in the cost, s^4 [%(default)s]")
+    ap.add_argument("--storage", default=STORAGE,
+                    help="Optuna storage URL; the same URL resumes a study, a shared database "
+                         "(e.g. postgresql://...) lets several machines work one study [%(default)s]")
+    ap.add_argument("--study", default=None, metavar="PREFIX",
+                    help="study-name prefix [the vehicle's name]")
+    ap.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                    help="a running Dask scheduler [a local cluster]")
+    ap.add_argument("--workers", type=_int_at_least(1), default=None,
+                    help="local cluster: worker processes [one per core]")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ap.add_argument("--json", action="store_true", help="the last line of stdout is JSON")
+    out = ap.add_mutually_exclusive_group()
+    out.add_argument("--write", action="store_true",
+                     help="write configs/gains/[<vehicle>-]{pid,fopid,fopid-splane}.yaml")
+    out.add_argument("--out", default=None, metavar="DIR", help="write the three gain files here")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--evaluate", default=None, metavar="GAINS,GAINS,...",
+                      help="instead of tuning: the cost of these gain files on the Monte-Carlo set "
+                           "(use another --mc-seed for a held-out set)")
+    mode.add_argument("--bench", action="store_true",
+                      help="instead of tuning once: the same run on local clusters of "
+                           "--bench-workers, wall times and speedup")
+    ap.add_argument("--bench-workers", type=_worker_list, default=[1, 2], metavar="N,N",
+                    help="worker counts of --bench [1,2]")
+    return ap
+
+
+def main(argv=None) -> int:
+    from companion import cluster
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    design = args.design or DESIGN[args.vehicle]
+    search_args = {"storage": args.storage, "sampler": args.sampler, "seed": args.seed,
+                   "trials": args.trials, "batch": args.batch, "effort_weight": args.effort_weight,
+                   "study_prefix": args.study, "progress": not args.no_progress,
+                   "conditions": args.conditions, "mc_seed": args.mc_seed,
+                   "duration_s": args.duration}
+    log = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
+    if args.bench:
+        if args.scheduler:
+            print("companion tune: --bench starts its own local clusters; drop --scheduler",
+                  file=sys.stderr)
+            return 2
+        r = bench(args.vehicle, design, args.bench_workers, search_args, log=log)
+        if args.json:
+            print(json.dumps(r))
+        return 0
+    with cluster.client(args.scheduler, args.workers) as c:
+        log(f"Dask: {args.scheduler or 'a local cluster'}, {cluster.n_workers(c)} worker(s)")
+        if args.evaluate:
+            names = [n.strip() for n in args.evaluate.split(",") if n.strip()]
+            rows = evaluate_files(args.vehicle, names, c, args.conditions, args.mc_seed,
+                                  args.duration, args.effort_weight, not args.no_progress, log=log)
+            if args.json:
+                print(json.dumps({"vehicle": args.vehicle, "mc_seed": args.mc_seed,
+                                  "conditions": args.conditions, "results": rows}))
+            return 0
+        found = tune(args.vehicle, design, dict(search_args, client=c), log=log)
+    paths = []
+    if args.write or args.out:
+        out_dir = config.CONFIG_DIR / "gains" if args.write else Path(args.out)
+        paths = write(args.vehicle, found, argv, out_dir)
+        for p in paths:
+            log(f"wrote {p}")
+    if args.json:
+        print(json.dumps({k: found[k] for k in ("pid", "fopid", "fopid-splane", "provenance",
+                                                 "design", "mc", "seconds")}
+                         | {"written": [str(p) for p in paths]}, default=str))
     return 0
 
 

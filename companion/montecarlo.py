@@ -1,0 +1,162 @@
+"""Monte-Carlo conditions drawn around a vehicle file, and the cost of one gain set on one of them.
+
+Used by ``companion tune`` (the tuning cost, docs/tuning.md) and ``companion compare --sweep``
+(vehicles drawn from a distribution). Everything here is plain data in, plain data out, so that a
+Dask worker on any machine can evaluate a condition: a condition is a JSON-able dict
+
+    {"index", "vehicle": <vehicle-file mapping>, "trajectory": <trajectory spec>,
+     "disturbance": <disturbance spec>, "seed", "rate_pos_hz", "duration_s", "draw": {...}}
+
+The draws (:data:`DEFAULT_SPREAD`, all seeded by one ``mc_seed``, recorded in the study and the
+gain file):
+
+- mass ``x U(0.8, 1.2)``; linear and angular drag ``x logU(0.5, 2)``; inertia ``x logU(0.8, 1.25)``
+  (the same factor on the three axes, so the body stays rigid); motor time constant: the file's
+  ``+ U(0, 0.03)`` s;
+- telemetry latency as the position loop's sample-and-hold: ``rate_pos_hz`` one of 100, 62.5, 50
+  Hz (a position that is 15, 24 or 30 ms old on average when it is acted on). The core simulator
+  has no transport-delay hook; this is the delay the public API can vary;
+- wind: the disturbance file (its square-wave wind and control noise, seeded) plus a steady wind
+  of ``U(0, 3)`` N in a random horizontal direction from a random start in (0, 10) s;
+- the noise seed of the disturbance, one per condition.
+
+The cost of a gain set on a condition (:func:`evaluate`): eq. 22's IAE summed over the axes
+(m s) plus ``effort_weight`` times the control effort ``integral |u|^2 dt`` of the position
+controller's output ``u`` (the wanted acceleration less the feed-forward and the injected noise,
+m^2/s^3); a run that diverges costs :data:`DIVERGED_COST`.
+"""
+from __future__ import annotations
+
+import math
+import os
+import socket
+from typing import Any, Mapping
+
+import numpy as np
+
+#: the spread of the draws around the vehicle file (see the module docstring)
+DEFAULT_SPREAD: dict[str, Any] = {
+    "mass_factor": [0.8, 1.2],            # uniform
+    "drag_factor": [0.5, 2.0],            # log-uniform
+    "inertia_factor": [0.8, 1.25],        # log-uniform
+    "motor_tau_add_s": [0.0, 0.03],       # uniform, added to the file's motor_tau_s
+    "rate_pos_hz": [100.0, 62.5, 50.0],   # one of (sample-and-hold latency 15 / 24 / 30 ms)
+    "wind_n": [0.0, 3.0],                 # uniform magnitude of a steady horizontal wind
+    "wind_start_s": [0.0, 10.0],          # uniform
+}
+DIVERGED_COST = 1.0e6
+#: the control-effort weight (s^4: m^2/s^3 -> m s) of the default cost; on the paper vehicle
+#: it makes the effort term 5-10 % of the cost (IAE about 1000 m s, effort 2000-4000 m^2/s^3)
+EFFORT_WEIGHT = 0.02
+
+
+def _log_uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
+    return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+
+
+def perturb_vehicle(mapping: Mapping[str, Any], rng: np.random.Generator,
+                    spread: Mapping[str, Any] = DEFAULT_SPREAD) -> tuple[dict, dict]:
+    """A vehicle-file mapping drawn around ``mapping``; (new mapping, the draws)."""
+    m = dict(mapping)
+    m.pop("notes", None)
+    draw = {"mass_factor": float(rng.uniform(*spread["mass_factor"])),
+            "drag_factor": _log_uniform(rng, *spread["drag_factor"]),
+            "inertia_factor": _log_uniform(rng, *spread["inertia_factor"]),
+            "motor_tau_add_s": float(rng.uniform(*spread["motor_tau_add_s"]))}
+    m["mass_kg"] = float(m["mass_kg"]) * draw["mass_factor"]
+    m["drag_linear"] = [float(x) * draw["drag_factor"] for x in m["drag_linear"]]
+    m["drag_angular"] = [float(x) * draw["drag_factor"] for x in m["drag_angular"]]
+    m["inertia"] = [float(x) * draw["inertia_factor"] for x in m["inertia"]]
+    m["motor_tau_s"] = float(m["motor_tau_s"]) + draw["motor_tau_add_s"]
+    return m, draw
+
+
+def draw_conditions(vehicle_mapping: Mapping[str, Any], runs: list[tuple[dict, Mapping]], n: int,
+                    mc_seed: int, *, duration_s: float | None = None,
+                    spread: Mapping[str, Any] = DEFAULT_SPREAD) -> list[dict]:
+    """``n`` conditions around ``vehicle_mapping``, seeded by ``mc_seed`` (the same seed gives the
+    same conditions). ``runs``: (trajectory spec, disturbance-file mapping) pairs, used in turn;
+    each condition adds its steady wind to the run's disturbance (to its own steady wind when it
+    has one). ``duration_s``: shorten every run (None: the trajectory's own)."""
+    if n < 1:
+        raise ValueError(f"n: a whole number >= 1, got {n!r}")
+    rng = np.random.default_rng([int(mc_seed), 0x7E57])
+    out = []
+    for i in range(n):
+        veh, draw = perturb_vehicle(vehicle_mapping, rng, spread)
+        rate = float(spread["rate_pos_hz"][int(rng.integers(len(spread["rate_pos_hz"])))])
+        wind = float(rng.uniform(*spread["wind_n"]))
+        heading = float(rng.uniform(0.0, 2.0 * math.pi))
+        start = float(rng.uniform(*spread["wind_start_s"]))
+        seed = int(rng.integers(0, 2 ** 31 - 1))
+        traj, disturbance = runs[i % len(runs)]
+        dist = {k: v for k, v in dict(disturbance).items() if k != "notes"}
+        force = [wind * math.cos(heading), wind * math.sin(heading), 0.0]
+        base = dist.get("constant_wind")
+        if base:
+            f0 = base["force_n"] if isinstance(base["force_n"], (list, tuple)) else [base["force_n"]] * 3
+            dist["constant_wind"] = dict(base, force_n=[float(a) + b for a, b in zip(f0, force)])
+        else:
+            dist["constant_wind"] = {"force_n": force, "t_start_s": start, "t_end_s": None}
+        draw.update(rate_pos_hz=rate, wind_n=wind, wind_heading_deg=math.degrees(heading),
+                    wind_start_s=start)
+        dur = float(traj["duration_s"]) if duration_s is None else min(float(duration_s),
+                                                                       float(traj["duration_s"]))
+        out.append({"index": i, "vehicle": veh, "trajectory": dict(traj), "disturbance": dist,
+                    "seed": seed, "rate_pos_hz": rate, "duration_s": dur, "draw": draw})
+    return out
+
+
+def worker_id() -> str:
+    """Who evaluated: the Dask worker's address when run on one, else host:pid."""
+    try:
+        from distributed import get_worker
+
+        return str(get_worker().address)
+    except (ImportError, ValueError):
+        return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def itae(t: np.ndarray, e: np.ndarray) -> float:
+    """ITAE, ``sum over axes of integral t |e_i| dt`` (trapezoid): recorded beside the IAE, since it
+    shows an error that grows late in a run (the criterion of the earlier tuning)."""
+    y = t[:, None] * np.abs(e)
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)[:, None]))
+
+
+def control_effort(result) -> float:
+    """``integral |u|^2 dt`` of the position controller's output ``u`` (m^2/s^3): the wanted
+    acceleration less the feed-forward (when on) and the injected noise (trapezoid)."""
+    u = result.accel_cmd - result.noise_pos
+    if result.loop.feedforward:
+        u = u - result.a_ref
+    y = np.sum(u * u, axis=1)
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(result.t)))
+
+
+def evaluate(condition: Mapping[str, Any], position: Mapping[str, Any], attitude: Mapping[str, Any],
+             loop: Mapping[str, Any], effort_weight: float = EFFORT_WEIGHT) -> dict:
+    """The cost of one gain set (position and attitude controller specs, loop settings) on one
+    condition: ``{"cost", "iae", "effort", "itae", "diverged", "index", "worker"}``."""
+    from companion.core import simulate as sim
+    from companion.core import trajectories
+    from companion.core.vehicle import VehicleParams
+
+    vehicle = VehicleParams.from_mapping(condition["vehicle"])
+    traj = trajectories.build(condition["trajectory"])
+    out = {"index": int(condition["index"]), "worker": worker_id()}
+    try:
+        r = sim.simulate(vehicle, traj, position, attitude, condition["disturbance"],
+                         duration_s=condition["duration_s"], rate_pos_hz=condition["rate_pos_hz"],
+                         seed=int(condition["seed"]), loop=loop)
+    except sim.SimulationDiverged as e:
+        return {**out, "cost": DIVERGED_COST, "iae": math.nan, "effort": math.nan,
+                "itae": math.nan, "diverged": f"at {e.t_s:.2f} s: {e.reason}"}
+    iae = float(r.metrics.iae_total)
+    effort = control_effort(r)
+    cost = iae + effort_weight * effort
+    res = {**out, "cost": cost, "iae": iae, "effort": effort, "itae": itae(r.t, r.error),
+           "diverged": None}
+    if not math.isfinite(cost):
+        res.update(cost=DIVERGED_COST, diverged="non-finite cost")
+    return res

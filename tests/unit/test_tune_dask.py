@@ -1,0 +1,81 @@
+"""companion tune on a real two-worker Dask cluster on loopback, with an SQLite Optuna study.
+
+Small on purpose: 2 s runs, 2 Monte-Carlo conditions, a handful of trials. What it checks is the
+machinery the issue asks for (the --scheduler path, both workers used, the study stored and
+resumable, the gain file's provenance), not the quality of the gains.
+"""
+from __future__ import annotations
+
+import datetime
+import json
+import re
+
+import pytest
+
+optuna = pytest.importorskip("optuna")
+distributed = pytest.importorskip("distributed")
+
+from companion import config, tune  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def two_workers():
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", scheduler_port=0, dashboard_address=None)
+    try:
+        yield cluster
+    finally:
+        cluster.close()
+
+
+def _args(scheduler, storage, trials, out=None):
+    a = ["--vehicle", "paper", "--trials", str(trials), "--conditions", "2", "--duration", "2",
+         "--batch", "3", "--scheduler", scheduler, "--storage", storage, "--no-progress"]
+    return a + (["--out", str(out)] if out else [])
+
+
+def test_a_two_worker_cluster_tunes_a_stored_resumable_study_and_writes_its_provenance(
+        two_workers, tmp_path, capsys):
+    storage = f"sqlite:///{tmp_path / 'studies.sqlite3'}"
+    out = tmp_path / "gains"
+    addr = two_workers.scheduler_address
+    assert addr.startswith("tcp://127.0.0.1:")
+    # WHEN the paper vehicle is tuned (frequency-designed FOPID, S-plane term searched) through
+    # --scheduler on the two-worker cluster
+    assert tune.main(_args(addr, storage, 4, out)) == 0
+    # THEN the storage holds the S-plane study with its 4 completed trials and its best
+    names = [s.study_name for s in optuna.get_all_study_summaries(storage)]
+    (name,) = [n for n in names if n.startswith("paper-splane-")]
+    study = optuna.load_study(study_name=name, storage=storage)
+    done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(done) == 4
+    best = study.best_trial
+    assert best.value == min(t.value for t in done)
+    # AND both workers of the cluster evaluated trials
+    used = set().union(*(t.user_attrs["workers"] for t in done))
+    assert used == set(two_workers.scheduler_info["workers"])
+    # AND the conditions are recorded with the study (seeded: drawn again, they are the same)
+    conds, _ = tune.mc_set("paper", 2, tune.MC_SEED, 2.0)
+    assert study.user_attrs["conditions"] == json.loads(json.dumps(conds))
+    # AND the written fopid-splane.yaml loads, holds the best trial's S-plane term on exactly the
+    # frequency-designed FOPID (the fairness rule), and says where it came from
+    text = (out / "fopid-splane.yaml").read_text(encoding="utf-8")
+    g = config.load_gains(out / "fopid-splane.yaml")["position"]
+    fopid = config.load_gains(out / "fopid.yaml")["position"]
+    for k in ("kp", "ki", "kd", "lam", "mu"):
+        assert g[k] == fopid[k] == config.load_gains("fopid")["position"][k]
+    for k in ("k1", "k2", "ks"):
+        assert g[k] == pytest.approx(best.params[k], rel=1e-3)
+    assert f"study '{name}' in {storage}" in text
+    assert "Budget: 4 trials x 2 Monte-Carlo conditions" in text
+    assert re.search(r"Cost: .* = %.4f " % best.value, text)
+    assert datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d") in text
+    # WHEN the same command is run again with a larger budget
+    first = [(t.number, t.params, t.value) for t in done]
+    assert tune.main(_args(addr, storage, 6)) == 0
+    # THEN it resumes the same study: the first four trials kept, two more completed
+    study = optuna.load_study(study_name=name, storage=storage)
+    done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(done) == 6
+    assert [(t.number, t.params, t.value) for t in done[:4]] == first
+    assert "4 of 6 trials done" in capsys.readouterr().out
