@@ -408,6 +408,10 @@ def cmd_sim(args, argv) -> int:
 def cmd_compare(args, argv) -> int:
     from companion import report
 
+    if args.sweep is not None:                    # the same scenario over a set of vehicles
+        from companion import sweep
+        return sweep.run(args, argv)
+
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
     if len(names) < 2:
         raise UsageError(f"--controllers: at least two gain presets or files separated by commas, "
@@ -647,6 +651,8 @@ def build_parser(load_fly: bool = False) -> argparse.ArgumentParser:
                        description="Table 2 analogue: IAE per axis for each controller and the "
                                    "ratio of the sums (last / first).")
     _scenario_options(p, controllers=True)
+    from companion import sweep
+    sweep.add_arguments(p)
 
     p = sub.add_parser("report", help="redraw the figures from a log directory",
                        description="Redraw Figs. 4-16 from DIR/log.csv (a sim's or a flight's) or "

@@ -9,7 +9,8 @@ Either way the caller gets a ``distributed.Client`` and submits plain functions 
 (``companion.montecarlo.evaluate``): on an existing cluster every worker must be able to import
 the same ``companion`` (install it on each machine, ``pip install .``). A local cluster runs one
 single-threaded worker process per core (the simulator is pure Python: threads would share one
-GIL), listening on 127.0.0.1 only, without the dashboard.
+GIL), listening on 127.0.0.1 only, on ports chosen at run time (the scheduler's HTTP server
+too).
 """
 from __future__ import annotations
 
@@ -43,7 +44,8 @@ def client(scheduler: str | None = None, workers: int | None = None,
         return
     n = workers if workers is not None else default_workers()
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           scheduler_port=0, dashboard_address=None, silence_logs=logging.ERROR)
+                           scheduler_port=0, dashboard_address="127.0.0.1:0",
+                           silence_logs=logging.ERROR)
     try:
         c = Client(cluster, timeout=timeout_s)
         try:

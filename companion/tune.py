@@ -456,9 +456,10 @@ def run_stage(search: Search, stage: str, space: list[Param], x0: dict, make_spe
                     tr.set_user_attr(a, s[a])
                 study.tell(tr, s["cost"])
             done = len(complete())
-            best = study.best_trial
-            bar.write(f"    {stage}: {done}/{search.trials} trials, best #{best.number} "
-                      f"cost {best.value:.2f}") if not bar.disable else None
+            if not bar.disable:
+                best = study.best_trial
+                bar.write(f"    {stage}: {done}/{search.trials} trials, best #{best.number} "
+                          f"cost {best.value:.2f}")
     finally:
         bar.close()
     best = study.best_trial
@@ -670,52 +671,39 @@ def bench(vehicle_name: str, design: str, workers_list: list[int], search_args: 
             t0 = time.perf_counter()
             with cluster.client(workers=w) as c:
                 found = tune(vehicle_name, design, dict(args, client=c), log=lambda *_: None)
-            wall = time.perf_counter() - t0
+                wall = time.perf_counter() - t0
+                # CPU seconds each worker process got: with the wall time, how much of the
+                # machine the workers had (a loaded machine depresses the speedup)
+                cpu = sum(c.run(time.process_time).values())
             after = _load()
         fs = found["provenance"]["fopid-splane"]
         rows.append({"workers": w, "wall_s": wall, "load_before": before, "load_after": after,
+                     "worker_cpu_s": cpu, "cpu_share": cpu / (wall * w),
                      "best_cost": fs["cost"], "workers_used": len(fs["workers"]),
                      "simulations": sum(p.get("trials", 1) for p in found["provenance"].values())
                      * found["mc"]["n"]})
-        log(f"{w} worker(s): {wall:.1f} s wall, best S-plane cost {fs['cost']:.4f}, "
+        log(f"{w} worker(s): {wall:.1f} s wall, {cpu:.1f} CPU s in the workers ("
+            f"{100 * cpu / (wall * w):.0f} % of {w} core(s)), best S-plane cost {fs['cost']:.4f}, "
             f"{rows[-1]['workers_used']} worker(s) evaluated")
         log(f"    before: {before}")
         log(f"    after:  {after}")
     for r in rows:
         r["speedup"] = rows[0]["wall_s"] / r["wall_s"]
-    log(f"{'workers':>8}{'wall (s)':>10}{'speedup':>9}")
+    log(f"{'workers':>8}{'wall (s)':>10}{'speedup':>9}{'worker CPU (s)':>16}{'CPU share':>11}")
     for r in rows:
-        log(f"{r['workers']:>8}{r['wall_s']:>10.1f}{r['speedup']:>9.2f}")
+        log(f"{r['workers']:>8}{r['wall_s']:>10.1f}{r['speedup']:>9.2f}{r['worker_cpu_s']:>16.1f}"
+            f"{100 * r['cpu_share']:>10.0f}%")
+    same = len({round(r["best_cost"], 9) for r in rows}) == 1
+    log(f"the same best S-plane cost with every worker count: {'yes' if same else 'NO'}")
     return {"bench": "tune", "vehicle": vehicle_name, "design": design,
             "trials": search_args["trials"], "conditions": search_args["conditions"],
-            "duration_s": search_args["duration_s"], "cores": os.cpu_count(), "runs": rows}
+            "duration_s": search_args["duration_s"], "cores": os.cpu_count(), "runs": rows,
+            "same_result": same}
 
 
 # ------------------------------------------------------------------------------------------------
 # Command line
 # ------------------------------------------------------------------------------------------------
-
-def _int_at_least(lo: int):
-    def conv(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"a whole number >= {lo}, got {text!r}") from None
-        if v < lo:
-            raise argparse.ArgumentTypeError(f"a whole number >= {lo}, got {text!r}")
-        return v
-    return conv
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = math.nan
-    if not (v > 0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"a positive number, got {text!r}")
-    return v
-
 
 def _non_negative(text: str) -> float:
     try:
@@ -728,28 +716,31 @@ def _non_negative(text: str) -> float:
 
 
 def _worker_list(text: str) -> list[int]:
-    conv = _int_at_least(1)
-    return [conv(x) for x in text.split(",") if x.strip()]
+    from companion.cli import _count
+
+    return [_count(x) for x in text.split(",") if x.strip()]
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from companion.cli import _count, _positive, _seed
+
     ap = argparse.ArgumentParser(prog="companion tune", description=__doc__.splitlines()[0])
     ap.add_argument("--vehicle", choices=sorted(LOOP), default="paper")
     ap.add_argument("--design", choices=("frequency", "optuna"), default=None,
                     help="how the FOPID / PID alone are designed [paper: frequency, z410: optuna]")
-    ap.add_argument("--trials", type=_int_at_least(1), default=TRIALS,
+    ap.add_argument("--trials", type=_count, default=TRIALS,
                     help="completed trials per searched stage, in the study [%(default)s]")
-    ap.add_argument("--conditions", type=_int_at_least(1), default=CONDITIONS,
+    ap.add_argument("--conditions", type=_count, default=CONDITIONS,
                     help="Monte-Carlo conditions per trial [%(default)s]")
-    ap.add_argument("--mc-seed", type=_int_at_least(0), default=MC_SEED,
+    ap.add_argument("--mc-seed", type=_seed, default=MC_SEED,
                     help="seed of the Monte-Carlo conditions [%(default)s]")
     ap.add_argument("--duration", type=_positive, default=None, metavar="S",
                     help="simulated seconds per run [the training run's 30 s]")
     ap.add_argument("--sampler", choices=("tpe", "cmaes"), default="tpe",
                     help="Optuna sampler [%(default)s]")
-    ap.add_argument("--seed", type=_int_at_least(0), default=SAMPLER_SEED,
+    ap.add_argument("--seed", type=_seed, default=SAMPLER_SEED,
                     help="the sampler's seed [%(default)s]")
-    ap.add_argument("--batch", type=_int_at_least(1), default=BATCH,
+    ap.add_argument("--batch", type=_count, default=BATCH,
                     help="trials asked at a time (TPE's random start, CMA-ES's population) "
                          "[%(default)s]")
     ap.add_argument("--effort-weight", type=_non_negative, default=montecarlo.EFFORT_WEIGHT,
@@ -761,7 +752,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="study-name prefix [the vehicle's name]")
     ap.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                     help="a running Dask scheduler [a local cluster]")
-    ap.add_argument("--workers", type=_int_at_least(1), default=None,
+    ap.add_argument("--workers", type=_count, default=None,
                     help="local cluster: worker processes [one per core]")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--json", action="store_true", help="the last line of stdout is JSON")
@@ -781,11 +772,25 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def missing_extra() -> str | None:
+    """What of the ``tune`` extra is not installed (None: all of it)."""
+    import importlib.util
+
+    lacking = [m for m in ("optuna", "distributed", "scipy", "tqdm")
+               if importlib.util.find_spec(m) is None]
+    return (f"needs {', '.join(lacking)}: pip install -e '.[tune]' (docs/tuning.md)"
+            if lacking else None)
+
+
 def main(argv=None) -> int:
     from companion import cluster
 
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    why = missing_extra()
+    if why:
+        print(f"companion tune: {why}", file=sys.stderr)
+        return 2
     design = args.design or DESIGN[args.vehicle]
     search_args = {"storage": args.storage, "sampler": args.sampler, "seed": args.seed,
                    "trials": args.trials, "batch": args.batch, "effort_weight": args.effort_weight,

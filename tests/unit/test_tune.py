@@ -88,3 +88,74 @@ def test_itae_weighs_late_errors_more():
     # the same IAE (1 m s each), but ITAE about 0.5 against 9.5 m s^2
     assert tune.itae(t, early) == pytest.approx(0.5, abs=0.06)
     assert tune.itae(t, late) == pytest.approx(9.5, abs=0.06)
+
+
+# ------------------------------------------------------------------------------------------------
+# The Monte-Carlo set and the search space (companion/montecarlo.py, tune.gain_space)
+# ------------------------------------------------------------------------------------------------
+
+def _conditions(n, seed, duration_s=None):
+    return tune.mc_set("paper", n, seed, duration_s)[0]
+
+
+def test_the_monte_carlo_set_is_seeded_and_drawn_inside_its_spread():
+    from companion import montecarlo as mc
+
+    a, b, c = _conditions(12, 1), _conditions(12, 1), _conditions(12, 2)
+    # THEN the same mc-seed gives the same conditions, another seed others
+    assert a == b
+    assert [x["seed"] for x in a] != [x["seed"] for x in c]
+    nominal = _paper()
+    sp = mc.DEFAULT_SPREAD
+    for cond in a:
+        v = cond["vehicle"]
+        # AND every draw is inside the spread around the vehicle file
+        assert sp["mass_factor"][0] <= v["mass_kg"] / nominal.mass_kg <= sp["mass_factor"][1]
+        assert sp["drag_factor"][0] <= v["drag_linear"][0] / nominal.drag_linear[0] <= sp["drag_factor"][1]
+        assert v["inertia"][0] / nominal.inertia[0] == pytest.approx(
+            v["inertia"][2] / nominal.inertia[2])          # one factor: still a rigid body
+        assert 0.0 <= v["motor_tau_s"] - nominal.motor_tau_s <= sp["motor_tau_add_s"][1]
+        assert cond["rate_pos_hz"] in sp["rate_pos_hz"]
+        w = np.hypot(*cond["disturbance"]["constant_wind"]["force_n"][:2])
+        assert sp["wind_n"][0] <= w <= sp["wind_n"][1]
+        # AND the paper disturbance of the training run is kept under the added wind
+        assert cond["disturbance"]["control_noise"]["sigma_pos_m_s2"] == 2.0
+    # AND the conditions take the training runs in turn, never the test scenario
+    assert [x["trajectory"] for x in a[:2]] == [t["trajectory"] for t in tune.TRAINING["paper"]]
+
+
+def test_the_cost_is_the_iae_plus_the_weighted_effort_of_the_controller_output():
+    from companion import montecarlo as mc
+
+    cond = _conditions(1, 3, duration_s=2.0)[0]
+    g = config.load_gains("fopid")
+    r0 = mc.evaluate(cond, g["position"], g["attitude"], g["loop"], effort_weight=0.0)
+    r1 = mc.evaluate(cond, g["position"], g["attitude"], g["loop"], effort_weight=0.5)
+    assert r0["diverged"] is None and r0["iae"] > 0 and r0["effort"] > 0
+    assert r0["cost"] == pytest.approx(r0["iae"])
+    assert r1["cost"] == pytest.approx(r1["iae"] + 0.5 * r1["effort"])
+    # AND a stiffer controller spends more effort on the same condition
+    stiff = dict(g["position"], kp=10 * g["position"]["kp"], kd=3 * g["position"]["kd"])
+    r2 = mc.evaluate(cond, stiff, g["attitude"], g["loop"], effort_weight=0.0)
+    assert r2["effort"] > r0["effort"]
+
+
+def test_the_search_bounds_keep_the_orders_in_0_2_and_the_gains_positive():
+    att, _ = tune.attitude_design(_paper())
+    space, x0 = tune.gain_space(att, True)
+    by = {p.name: p for p in space}
+    assert set(by) == {"kp", "ki", "kd", "lam", "mu"}
+    for k in ("lam", "mu"):
+        assert 0.0 < by[k].lo < by[k].hi < 2.0 and not by[k].log
+    for k in ("kp", "ki", "kd"):
+        assert 0.0 < by[k].lo < by[k].hi and by[k].log
+    for name, v in x0.items():
+        assert by[name].lo <= v <= by[name].hi, name
+    pid_space, _ = tune.gain_space(att, False)
+    assert [p.name for p in pid_space] == ["kp", "ki", "kd"]
+    # the S-plane term: k1, k2 in (0.01, 100), ks in (2 %, 100 %) of the output limit
+    fopid = config.load_gains("fopid")["position"]
+    sp, sx0 = tune.splane_space(fopid, 15.0)
+    assert [(p.name, p.lo, p.hi) for p in sp] == [("k1", 0.01, 100.0), ("k2", 0.01, 100.0),
+                                                   ("ks", 0.3, 15.0)]
+    assert all(p.lo <= sx0[p.name] <= p.hi for p in sp)

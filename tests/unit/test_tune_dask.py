@@ -21,7 +21,8 @@ from companion import config, tune  # noqa: E402
 @pytest.fixture(scope="module")
 def two_workers():
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", scheduler_port=0, dashboard_address=None)
+                                       host="127.0.0.1", scheduler_port=0,
+                                       dashboard_address="127.0.0.1:0")
     try:
         yield cluster
     finally:
@@ -79,3 +80,18 @@ def test_a_two_worker_cluster_tunes_a_stored_resumable_study_and_writes_its_prov
     assert len(done) == 6
     assert [(t.number, t.params, t.value) for t in done[:4]] == first
     assert "4 of 6 trials done" in capsys.readouterr().out
+
+
+def test_the_benchmark_gets_the_same_result_on_one_and_two_workers(capsys):
+    # WHEN the benchmark runs a tiny budget on local clusters of 1 and 2 workers
+    assert tune.main(["--bench", "--bench-workers", "1,2", "--trials", "4", "--conditions", "2",
+                      "--duration", "1", "--batch", "3", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    runs = r["runs"]
+    # THEN each run used the workers it was given (speed is reported, never asserted here)
+    assert [x["workers"] for x in runs] == [1, 2]
+    assert [x["workers_used"] for x in runs] == [1, 2]
+    # AND the search is independent of how many workers evaluated it: the same best
+    assert r["same_result"] and runs[0]["best_cost"] == runs[1]["best_cost"]
+    assert all(x["wall_s"] > 0 and x["worker_cpu_s"] > 0 and "load average" in x["load_before"]
+               for x in runs)
