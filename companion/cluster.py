@@ -45,7 +45,7 @@ def client(scheduler: str | None = None, workers: int | None = None,
     n = workers if workers is not None else default_workers()
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                            scheduler_port=0, dashboard_address="127.0.0.1:0",
-                           silence_logs=logging.ERROR)
+                           silence_logs=logging.CRITICAL)
     try:
         c = Client(cluster, timeout=timeout_s)
         try:

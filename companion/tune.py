@@ -574,8 +574,9 @@ def _provenance_lines(found: dict, name: str, argv: list[str]) -> list[str]:
                      f"trial #{p['trial']}")
     else:
         lines.append(f"# Design: {p['design']}")
+    each = f"{mc['duration_s']:g} s each" if mc["duration_s"] else "their full length"
     lines.append(f"# Monte-Carlo set: mc-seed {mc['mc_seed']}, {mc['n']} conditions on the training "
-                 f"runs, {mc['duration_s'] or 'full'} s each; spread {json.dumps(mc['spread'])}")
+                 f"runs, {each}; spread {json.dumps(mc['spread'])}")
     lines.append(f"# Cost: mean over the set of IAE + {found['effort_weight']:g} x integral |u|^2 dt "
                  f"= {p['cost']:.4f} (IAE {p['iae']:.4f} m s, effort {p['effort']:.2f} m^2/s^3, "
                  f"{p['diverged']} diverged)")
@@ -640,8 +641,9 @@ def evaluate_files(vehicle_name: str, names: list[str], client, n: int, mc_seed:
             bar.close()
         rows.append({"gains": str(name), **s})
     base = rows[0]["cost"]
-    log(f"{vehicle_name}: {n} Monte-Carlo conditions, mc-seed {mc_seed}, "
-        f"{duration_s or 'full'} s each; cost = IAE + {effort_weight:g} x effort")
+    each = f"{duration_s:g} s each" if duration_s else "the training runs' full length"
+    log(f"{vehicle_name}: {n} Monte-Carlo conditions, mc-seed {mc_seed}, {each}; "
+        f"cost = IAE + {effort_weight:g} x effort")
     log(f"{'gains':<40}{'cost':>11}{'IAE':>11}{'effort':>10}{'diverged':>10}{'/ first':>9}")
     for r in rows:
         log(f"{r['gains']:<40}{r['cost']:>11.3f}{r['iae']:>11.3f}{r['effort']:>10.1f}"
