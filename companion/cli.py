@@ -34,6 +34,8 @@ import numpy as np
 
 from companion import config
 from companion.config import ConfigError
+from companion.cliargs import (PAPER_TABLE_2, jsonable, load_for_args as _load,  # noqa: F401
+                               count as _count, positive as _positive, seed as _seed)
 from companion.scenario import (PHYSICS_HZ_DEFAULT, Scenario, UsageError,  # noqa: F401
                                 load_scenario, run_scenario)
 
@@ -42,8 +44,6 @@ DEFAULTS = {"trajectory": "spiral-paper", "vehicle": "paper", "controller": "fop
             "disturbance": "paper"}
 COMPARE_DEFAULT = "fopid,fopid-splane"
 #: the paper's Table 2 (its printed FOPID sum 222.72 is a typo for 332.72; paper-notes.md)
-PAPER_TABLE_2 = ("the paper's Table 2 (Q_x, Q_y, Q_z, sum): FOPID 200.56, 98.36, 33.8, 332.72; "
-                 "FOPID-SPlane 90.54, 53.59, 26.14, 170.27; ratio 0.512")
 FLY_MODULE = "companion.service.cli_fly"
 BENCH_FLY_MODULE = "companion.service.bench_fly"
 
@@ -176,30 +176,7 @@ def write_run(out_dir: Path, scenario: Scenario, result, s: dict | None, *, argv
     return written
 
 
-def jsonable(o):
-    """``o`` with numpy values as plain Python and non-finite floats as strings (strict JSON)."""
-    if isinstance(o, dict):
-        return {str(k): jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [jsonable(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return jsonable(o.tolist())
-    if isinstance(o, (np.bool_, bool)):
-        return bool(o)
-    if isinstance(o, (np.integer, int)):
-        return int(o)
-    if isinstance(o, (np.floating, float)):
-        v = float(o)
-        return v if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
-    if isinstance(o, Path):
-        return str(o)
-    if o is None or isinstance(o, str):
-        return o
-    if hasattr(o, "__dataclass_fields__"):
-        import dataclasses
 
-        return jsonable(dataclasses.asdict(o))
-    return str(o)
 
 
 def _versions() -> dict:
@@ -224,16 +201,6 @@ def _versions() -> dict:
 def _settings(args) -> dict:
     return {"duration_s": args.duration, "rate_pos_hz": args.rate_pos_hz,
             "rate_att_hz": args.rate_att_hz, "physics_hz": args.physics_hz}
-
-
-def _load(args, controller: str) -> Scenario:
-    sc = load_scenario(args.trajectory, args.vehicle, controller, args.disturbance,
-                       rate_pos_hz=args.rate_pos_hz, rate_att_hz=args.rate_att_hz,
-                       physics_hz=args.physics_hz)
-    if args.duration is not None and args.duration > sc.duration_s:
-        raise UsageError(f"--duration: a number of seconds in (0, {sc.duration_s:g}] (the length "
-                         f"of {sc.trajectory_name}), got {args.duration:g}")
-    return sc
 
 
 class Diverged(Exception):
@@ -453,36 +420,6 @@ def cmd_bench(args, argv) -> int:
 # ------------------------------------------------------------------------------------------------
 # Parser
 # ------------------------------------------------------------------------------------------------
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"a positive number, got {text!r}") from None
-    if not (v > 0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"a positive number, got {text!r}")
-    return v
-
-
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"a whole number >= 1, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"a whole number >= 1, got {text!r}")
-    return v
-
-
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"a whole number >= 0, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"a whole number >= 0, got {text!r}")
-    return v
-
 
 def _window(text: str) -> tuple[float, float]:
     lo, sep, hi = text.partition(",")

@@ -32,7 +32,7 @@ FIGURE = "sweep.png"
 
 def add_arguments(p) -> None:
     """The options ``companion compare`` takes for a sweep."""
-    from companion.cli import _count
+    from companion.cliargs import count as _count
 
     p.add_argument("--sweep", default=None, metavar="FILE",
                    help="the Table 2 ratio over the vehicles FILE lists or draws (YAML; "
@@ -44,7 +44,7 @@ def add_arguments(p) -> None:
 
 
 def _fail(path, key: str, allowed: str, got) -> None:
-    from companion.cli import UsageError
+    from companion.cliargs import UsageError
 
     raise UsageError(f"{path}: {key}: {allowed}, got {got!r}")
 
@@ -162,7 +162,7 @@ def _vehicle_facts(m: Mapping) -> dict:
 
 def run(args, argv) -> int:
     """``companion compare --sweep FILE``."""
-    from companion import cli, cluster
+    from companion import cliargs as cli, cluster
     from companion.tune import missing_extra
 
     why = missing_extra()
@@ -173,7 +173,7 @@ def run(args, argv) -> int:
     if len(names) < 2:
         raise cli.UsageError(f"--controllers: at least two gain presets or files separated by "
                              f"commas, got {args.controllers!r}")
-    scenarios = [cli._load(args, c) for c in names]
+    scenarios = [cli.load_for_args(args, c) for c in names]
     labels = [sc.controller_name for sc in scenarios]
     sc0 = scenarios[0]
     out = sys.stderr if args.json else sys.stdout

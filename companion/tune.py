@@ -718,13 +718,13 @@ def _non_negative(text: str) -> float:
 
 
 def _worker_list(text: str) -> list[int]:
-    from companion.cli import _count
+    from companion.cliargs import count as _count
 
     return [_count(x) for x in text.split(",") if x.strip()]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from companion.cli import _count, _positive, _seed
+    from companion.cliargs import count as _count, positive as _positive, seed as _seed
 
     ap = argparse.ArgumentParser(prog="companion tune", description=__doc__.splitlines()[0])
     ap.add_argument("--vehicle", choices=sorted(LOOP), default="paper")

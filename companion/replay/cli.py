@@ -22,7 +22,7 @@ EXIT_BAD_INPUT = 2
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from companion.cli import _positive      # the command line's own check of a positive number
+    from companion.cliargs import positive as _positive      # the command line's own check of a positive number
 
     p = argparse.ArgumentParser(
         prog="companion replay",
