@@ -53,7 +53,7 @@ class PositionCommand:
 
     The loop builds it from plain floats (``accel_f``, ``q_d_f``, ``body_z_f``: tuples;
     ``terms_f``: a sequence of floats per term) and makes no array per step: ``accel``, ``q_d``,
-    ``body_z`` and ``terms`` are arrays made when first read.
+    ``body_z`` and ``terms`` are arrays made when first read (assigning one sets both forms).
     """
 
     __slots__ = ("accel_f", "thrust_n", "q_d_f", "terms_f", "saturated", "tilt_limited",
@@ -79,17 +79,34 @@ class PositionCommand:
             a = self._arrays[name] = np.array(values, dtype=float)
         return a
 
+    def _set(self, name: str, value) -> None:
+        a = np.asarray(value, dtype=float)
+        self._arrays[name] = a
+        setattr(self, f"{name}_f", tuple(a.tolist()))
+
     @property
     def accel(self) -> np.ndarray:
         return self._array("accel", self.accel_f)
+
+    @accel.setter
+    def accel(self, value) -> None:
+        self._set("accel", value)
 
     @property
     def q_d(self) -> np.ndarray:
         return self._array("q_d", self.q_d_f)
 
+    @q_d.setter
+    def q_d(self, value) -> None:
+        self._set("q_d", value)
+
     @property
     def body_z(self) -> np.ndarray:
         return self._array("body_z", self.body_z_f)
+
+    @body_z.setter
+    def body_z(self, value) -> None:
+        self._set("body_z", value)
 
     @property
     def terms(self) -> dict[str, np.ndarray]:
@@ -97,6 +114,11 @@ class PositionCommand:
         if t is None:
             t = self._arrays["terms"] = {k: np.array(v, dtype=float) for k, v in self.terms_f.items()}
         return t
+
+    @terms.setter
+    def terms(self, value) -> None:
+        self.terms_f = {k: np.asarray(v, dtype=float).tolist() for k, v in value.items()}
+        self._arrays.pop("terms", None)
 
     def __repr__(self) -> str:
         return (f"PositionCommand(accel={list(self.accel_f)}, thrust_n={self.thrust_n!r}, "

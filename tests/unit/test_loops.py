@@ -488,3 +488,17 @@ def test_the_simulators_feed_forward_of_a_steady_turn_is_that_turn_in_the_vehicl
     # AND in the vehicle's axes it is that earth rate, not the reference's body rates
     np.testing.assert_allclose(w_veh, quat.rotate_inverse(q_veh, [0.0, 0.0, rate]), atol=1e-6)
     assert np.linalg.norm(w_veh - w_body) > 0.1
+
+
+def test_a_position_command_keeps_floats_and_gives_arrays_and_takes_them_back():
+    from companion.core.pid import PID
+    # GIVEN a command from the loop
+    loop = PositionLoop(PID(1.0, 0.1, 0.5, 0.01, 3), MASS, G, math.radians(35), 0.0, 4 * MASS * G)
+    cmd = loop.update([1.0, 0.0, 0.0], [0.0] * 3, [0.0] * 3, 0.3, [0.0] * 3, [0.0] * 3, 0.01)
+    # THEN its arrays are its floats, made once
+    np.testing.assert_array_equal(cmd.q_d, cmd.q_d_f)
+    assert cmd.q_d is cmd.q_d and set(cmd.terms) == {"p", "i", "d"}
+    np.testing.assert_array_equal(cmd.accel, cmd.accel_f)
+    # WHEN an array is assigned (as a caller corrupting a command does); THEN both forms follow
+    cmd.q_d = np.array([math.nan, 0.0, 0.0, 0.0])
+    assert math.isnan(cmd.q_d[0]) and math.isnan(cmd.q_d_f[0])
