@@ -146,7 +146,7 @@ class ControllerBase:
     @property
     def terms_f(self) -> dict[str, list]:
         """:attr:`terms` as plain floats (a list of ``channels`` floats per term), no arrays
-        built; the dict belongs to the caller (the next update makes a new one)."""
+        built. Read only; each update makes a new dict, so a caller may keep this one."""
         return self._terms_f
 
     @property
