@@ -146,6 +146,8 @@ class GrunwaldLetnikov:
         self._pos = 0
         self._out = np.zeros(self.channels)                # output buffer of _push
         self._flat = self._buf.reshape(-1)                 # a view (reset/prime write in place)
+        # the window of the last memory samples after a write at p, made once (no view per step)
+        self._windows = [self._buf[p + 1:p + 1 + self.memory] for p in range(self.memory)]
 
     def reset(self) -> None:
         """Forget the history (the input is zero before the next sample)."""
@@ -174,7 +176,7 @@ class GrunwaldLetnikov:
             f[j] = v
             k += 1
             j += 1
-        np.dot(self._w_rev, self._buf[p + 1:p + 1 + m], out=self._out)
+        np.dot(self._w_rev, self._windows[p], out=self._out)
         self._pos = p + 1 if p + 1 < m else 0
         return self._out.tolist()
 
@@ -309,6 +311,8 @@ class Oustaloup:
         self._z = np.zeros((ns + 1, self.channels))      # [x; u], u in the last row
         self._out = np.zeros((ns + 1, self.channels))    # output buffer of _push
         self._z_flat = self._z.reshape(-1)                # a view (reset/prime write in place)
+        # views made once (no view per step): the state rows, the next state, the output row
+        self._z_state, self._out_next, self._out_y = self._z[:ns], self._out[1:], self._out[0]
 
     def _section(self, z: float, p: float, gain: float) -> tuple[float, float, float]:
         """(b0, b1, a1) of ``gain (s + z) / (s + p)`` discretised."""
@@ -353,10 +357,9 @@ class Oustaloup:
         for v in x:
             f[k] = v
             k += 1
-        out = self._out
-        np.matmul(self._m, z, out=out)
-        z[:n] = out[1:]
-        return out[0].tolist()
+        np.matmul(self._m, z, out=self._out)
+        np.copyto(self._z_state, self._out_next)
+        return self._out_y.tolist()
 
     def frequency_response(self, w_rad_s) -> np.ndarray:
         """Complex response of the discrete cascade at ``z = exp(j w h)`` (array of frequencies)."""
