@@ -43,6 +43,18 @@ _EPS = 1e-9
 THRUST_PROJECTIONS = ("planned", "current")
 
 
+def _array_property(name: str, doc: str) -> property:
+    """A :class:`PositionCommand` array made from its ``<name>_f`` tuple when first read; assigning
+    an array sets both."""
+    def get(self) -> np.ndarray:
+        return self._array(name, getattr(self, f"{name}_f"))
+
+    def put(self, value) -> None:
+        self._set(name, value)
+
+    return property(get, put, doc=doc)
+
+
 class PositionCommand:
     """What the outer loop asks for after one update.
 
@@ -84,29 +96,9 @@ class PositionCommand:
         self._arrays[name] = a
         setattr(self, f"{name}_f", tuple(a.tolist()))
 
-    @property
-    def accel(self) -> np.ndarray:
-        return self._array("accel", self.accel_f)
-
-    @accel.setter
-    def accel(self, value) -> None:
-        self._set("accel", value)
-
-    @property
-    def q_d(self) -> np.ndarray:
-        return self._array("q_d", self.q_d_f)
-
-    @q_d.setter
-    def q_d(self, value) -> None:
-        self._set("q_d", value)
-
-    @property
-    def body_z(self) -> np.ndarray:
-        return self._array("body_z", self.body_z_f)
-
-    @body_z.setter
-    def body_z(self, value) -> None:
-        self._set("body_z", value)
+    accel = _array_property("accel", "wanted acceleration (3,), m/s^2 NED")
+    q_d = _array_property("q_d", "wanted attitude (4,), body -> NED")
+    body_z = _array_property("body_z", "wanted body z axis (3,), NED")
 
     @property
     def terms(self) -> dict[str, np.ndarray]:
