@@ -44,6 +44,18 @@ _EPS = 1e-9
 THRUST_PROJECTIONS = ("planned", "current")
 
 
+def _array_property(name: str, doc: str) -> property:
+    """A :class:`PositionCommand` array made from its ``<name>_f`` tuple when first read; assigning
+    an array sets both."""
+    def get(self) -> np.ndarray:
+        return self._array(name, getattr(self, f"{name}_f"))
+
+    def put(self, value) -> None:
+        self._set(name, value)
+
+    return property(get, put, doc=doc)
+
+
 class PositionCommand:
     """What the outer loop asks for after one update.
 
@@ -54,7 +66,7 @@ class PositionCommand:
 
     The loop builds it from plain floats (``accel_f``, ``q_d_f``, ``body_z_f``: tuples;
     ``terms_f``: a sequence of floats per term) and makes no array per step: ``accel``, ``q_d``,
-    ``body_z`` and ``terms`` are arrays made when first read.
+    ``body_z`` and ``terms`` are arrays made when first read (assigning one sets both forms).
     """
 
     __slots__ = ("accel_f", "thrust_n", "q_d_f", "terms_f", "saturated", "tilt_limited",
@@ -80,17 +92,14 @@ class PositionCommand:
             a = self._arrays[name] = np.array(values, dtype=float)
         return a
 
-    @property
-    def accel(self) -> np.ndarray:
-        return self._array("accel", self.accel_f)
+    def _set(self, name: str, value) -> None:
+        a = np.asarray(value, dtype=float)
+        self._arrays[name] = a
+        setattr(self, f"{name}_f", tuple(a.tolist()))
 
-    @property
-    def q_d(self) -> np.ndarray:
-        return self._array("q_d", self.q_d_f)
-
-    @property
-    def body_z(self) -> np.ndarray:
-        return self._array("body_z", self.body_z_f)
+    accel = _array_property("accel", "wanted acceleration (3,), m/s^2 NED")
+    q_d = _array_property("q_d", "wanted attitude (4,), body -> NED")
+    body_z = _array_property("body_z", "wanted body z axis (3,), NED")
 
     @property
     def terms(self) -> dict[str, np.ndarray]:
@@ -98,6 +107,11 @@ class PositionCommand:
         if t is None:
             t = self._arrays["terms"] = {k: np.array(v, dtype=float) for k, v in self.terms_f.items()}
         return t
+
+    @terms.setter
+    def terms(self, value) -> None:
+        self.terms_f = {k: np.asarray(v, dtype=float).tolist() for k, v in value.items()}
+        self._arrays.pop("terms", None)
 
     def __repr__(self) -> str:
         return (f"PositionCommand(accel={list(self.accel_f)}, thrust_n={self.thrust_n!r}, "
