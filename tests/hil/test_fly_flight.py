@@ -14,6 +14,7 @@ import pytest
 from companion import report
 from companion.config import load_vehicle
 from companion.service import cli_fly
+from tests.grid import assert_tracking_rows_cover_the_grid
 from tests.hil.test_fly_support import (REPO, events, fly_args, fly_in_process, last_json,
                                         only_flight_dir, run_cli, settings_file, truth_modes,
                                         truth_setpoints)
@@ -43,7 +44,7 @@ def test_companion_fly_spiral_flies_the_whole_40_s_simulated_spiral_lands_and_ex
     assert set(out["iae"]) == {"x", "y", "z", "total"}
     assert set(out["rms"]) == set(out["max"]) == {"x", "y", "z"}
     assert out["trajectory"] == "spiral" and out["failsafes"] == []
-    assert out["completed"] and out["tracked_s"] == pytest.approx(40.0, abs=0.1)
+    assert out["completed"]
     assert out["iae"]["total"] == pytest.approx(sum(out["iae"][a] for a in "xyz"))
     assert max(out["max"].values()) < 1.5          # it followed the spiral, not just survived
     assert "SIMULATED" in proc.stderr
@@ -52,8 +53,12 @@ def test_companion_fly_spiral_flies_the_whole_40_s_simulated_spiral_lands_and_ex
     flight = only_flight_dir(d)
     assert str(flight) == out["log_dir"]
     cols = report.read_csv(flight / "flight.csv")
-    tracking = cols["phase"] == 4
-    assert tracking.sum() == pytest.approx(4000, abs=5)
+    step_s = 1.0 / json.loads((flight / "meta.json").read_text())["control_rate_hz"]
+    # every tracking step of the 40 s on the grid has its row, or was skipped and counted missed
+    assert_tracking_rows_cover_the_grid(cols, step_s, round(40.0 / step_s),
+                                        out["loop"]["missed_steps"])
+    t_track = cols["t_s"][cols["phase"] == 4]
+    assert out["tracked_s"] == pytest.approx(float(t_track[-1] - t_track[0]))
     assert json.loads((flight / "summary.json").read_text())["iae"] == out["iae"]
     kinds = {e["event"] for e in events(flight)}
     assert {"connected", "mode", "phase", "landed"} <= kinds
@@ -120,7 +125,10 @@ def test_sigterm_mid_flight_holds_exits_zero_within_2_s_and_leaves_a_complete_lo
     assert any(e["event"] == "signal" and e["signal"] == "SIGTERM" for e in ev)
     assert any(e["event"] == "command" and e.get("mode") == "HOLD" for e in ev)
     cols = report.read_csv(flight / "flight.csv")
-    assert (cols["phase"] == 4).sum() > 150            # the tracking rows up to the signal
+    # the tracking rows up to the signal (2 s after tracking began), on the grid
+    step_s = 1.0 / json.loads((flight / "meta.json").read_text())["control_rate_hz"]
+    assert_tracking_rows_cover_the_grid(cols, step_s, None, summary["loop"]["missed_steps"])
+    assert float(np.nanmax(cols["t_s"][cols["phase"] == 4])) > 1.5
     assert (flight / "flight.tlog").stat().st_size > 10000
     meta = json.loads((flight / "meta.json").read_text())
     assert not _plant_pids_alive(meta["plant_pid"])
@@ -242,8 +250,11 @@ def test_setpoints_go_out_at_once_while_slow_mavsdk_requests_are_pending(plant_f
     cols = report.read_csv(flight / "flight.csv")
     trk = cols["phase"] == 4
     lat = cols["send_latency_s"][trk]
+    # the 8 s of tracking on the grid (skipped steps counted), each step's setpoint sent
+    assert_tracking_rows_cover_the_grid(cols, pr.cfg.step_s, round(8.0 / pr.cfg.step_s),
+                                        result.stats["missed_steps"])
+    assert np.isfinite(lat).sum() >= len(lat) - result.stats["send_failures"]
     lat = lat[np.isfinite(lat)]
-    assert len(lat) > 500
     assert float(np.median(lat)) < 0.005            # generous: a shared 2-core machine
     assert seen["wrapper_s"] > 10 * float(np.median(lat))
     # and the loop kept its rate (no gap of more than a few steps)

@@ -21,6 +21,7 @@ from companion.service.link import LinkError
 from companion.service.modes import PX4_MAIN_AUTO
 from companion.service.service import (EXIT_FAILSAFE, EXIT_LINK_LOST, EXIT_OK, EXIT_PILOT,
                                        EXIT_REFUSED, FlightService, Phase, ServiceSettings)
+from tests.grid import assert_phase_covers_grid
 
 OFFBOARD = 0x60000
 POSCTL = 0x30000
@@ -217,6 +218,21 @@ def once_tracking(svc, link, after_s, act):
     link.on_setpoint = hook
     return done
 
+def record_sends(svc, link):
+    """Make ``link`` record (monotonic time, phase, grid step) at every setpoint sent, beside any
+    hook it has; returns the list."""
+    sends = []
+    hook = link.on_setpoint
+
+    def record(lk, fields):
+        sends.append((time.monotonic(), svc.phase, svc._grid_k))
+        if hook:
+            hook(lk, fields)
+
+    link.on_setpoint = record
+    return sends
+
+
 async def fly(svc, link, timeout_s=15.0):
     try:
         return await asyncio.wait_for(svc.run(install_signals=False), timeout_s)
@@ -234,11 +250,17 @@ async def test_a_normal_flight_streams_before_offboard_tracks_holds_lands_and_ex
     # GIVEN a vehicle that does what it is asked
     link = FakeLink()
     svc, ctl = make_service(settings(), link)
+    sends = record_sends(svc, link)
     # WHEN the service flies a 1 s trajectory
     res = await fly(svc, link)
-    # THEN it exits 0 having tracked the whole trajectory, and the order was right
+    # THEN it exits 0 having tracked the whole trajectory on the grid (every step of it sent, or
+    # skipped by the loop and counted), and the order was right
     assert res.exit_code == EXIT_OK, res.reason
-    assert res.completed and res.tracked_s == pytest.approx(1.0, abs=0.05)
+    k_trk = [k for _, ph, k in sends if ph == Phase.TRACKING]
+    k_next = next(k for _, ph, k in sends if ph == Phase.END_HOLD)
+    skipped = assert_phase_covers_grid(k_trk, k_next, 100, res.stats["missed_steps"])
+    assert res.completed and res.tracked_s == pytest.approx(len(k_trk) * 0.01)
+    assert res.tracked_s + 0.01 * skipped >= 1.0 - 1e-9
     t_offboard = next(t for t, c, p in link.commands if c == 176 and int(p[1]) == 6)
     streamed_before = [t for t, _ in link.sent if t < t_offboard]
     assert streamed_before and t_offboard - streamed_before[0] >= 0.3 - 0.02
@@ -285,13 +307,18 @@ async def test_stale_position_levels_the_vehicle_at_hover_thrust_then_asks_for_h
     link = FakeLink()
     svc, _ = make_service(settings(), link, duration_s=3.0)
     once_tracking(svc, link, 0.3, lambda lk: setattr(lk, "position_on", False))
+    sends = record_sends(svc, link)
     res = await fly(svc, link)
     assert res.exit_code == EXIT_FAILSAFE
     assert res.failsafes[0]["failsafe"] == "stale_telemetry"
-    # level setpoints at the hover estimate were sent for stale_level_s, then HOLD was asked
+    # level setpoints at the hover estimate were sent for stale_level_s, then HOLD was asked: at
+    # every grid step from the failsafe to HOLD (but those the loop skipped and counted)
     t_hold = min(t for t, c, p in link.commands if c == 176 and (int(p[1]), int(p[2])) == (4, 3))
+    k_level = [k for t, ph, k in sends if ph == Phase.FAILSAFE_LEVEL and t < t_hold]
+    assert k_level, "no level setpoints before HOLD"
+    assert_phase_covers_grid(k_level, None, k_level[-1] - k_level[0] + 1, res.stats["missed_steps"])
+    assert (k_level[-1] - k_level[0] + 1) * 0.01 >= 0.25
     level = [f for t, f in link.sent if t >= t_hold - 0.25]
-    assert len(level) >= 20, "no level setpoints before HOLD"
     for f in level:
         z_b = quat.to_rotation_matrix(np.array(f["q"]))[:, 2]
         assert z_b[2] == pytest.approx(1.0, abs=1e-9)
