@@ -412,7 +412,7 @@ class FlightService:
 
     def _yaw_now(self) -> float:
         q = self.snap.q
-        if np.all(np.isfinite(q)) and float(q @ q) > 0.5:
+        if 0.5 < math.hypot(*q) < 2.0:         # finite, and a rotation (not zero, denormal, huge)
             return float(quat.to_euler(quat.qnormalize(q))[2])
         return 0.0
 
@@ -458,6 +458,8 @@ class FlightService:
             return self._level_setpoint(), {"t": math.nan}
         p_ref, v_ref, a_ref, yaw_ref, t = self._reference()
         bad = check_finite(position=s.p, velocity=s.v, attitude=s.q, angular_velocity=s.omega)
+        if bad is None and not 0.5 < math.hypot(*s.q) < 2.0:     # zero, denormal, huge: no rotation
+            bad = Verdict(Failsafe.NON_FINITE, f"non-finite attitude: |q| = {math.hypot(*s.q):.3g}")
         if bad is not None:
             raise sp.UnsafeSetpoint(bad.detail)
         if cfg.setpoints == "position":
