@@ -89,6 +89,8 @@ def check_heartbeat(now_s: float, heartbeat_rx_s: float | None, cfg: FailsafeCon
 def check_geofence(p_ned, home_ned, cfg: FailsafeConfig) -> Verdict | None:
     """Cylinder around home: radius, and height above home within [alt_min, alt_max]."""
     d = np.asarray(p_ned, dtype=float) - np.asarray(home_ned, dtype=float)
+    if not np.all(np.isfinite(d)):
+        return None          # a non-finite position is check_finite's (non_finite), not a breach
     horizontal = math.hypot(d[0], d[1])
     height = -d[2]
     if horizontal > cfg.geofence_radius_m:
