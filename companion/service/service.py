@@ -758,7 +758,8 @@ class FlightService:
                 self.event("warning", what="SET_MESSAGE_INTERVAL", message_id=msg_id, error=str(exc))
         self.notifier.ready(f"connected to {link.autopilot}")
         self.say("waiting for a position estimate")
-        await self._wait_for("a position estimate", self._estimate_ok, cfg.estimate_timeout_s)
+        await self._wait_for("a position estimate and a heartbeat", lambda: self._estimate_ok() and
+                             self.snap.mode is not None, cfg.estimate_timeout_s)
         if link.autopilot == "ardupilot":
             await self._check_ardupilot()
         hover0 = await self._read_hover_thrust()
