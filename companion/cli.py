@@ -506,6 +506,8 @@ def cmd_report(args, argv) -> int:
 def cmd_bench(args, argv) -> int:
     from companion import bench
 
+    if args.what == "faults":        # the fault matrix (minutes, real time): its own table
+        return importlib.import_module("companion.service.bench_faults").run(args)
     which = ["sim", "plant", "fly"] if args.what == "all" else [args.what]
     results = {}
     for w in which:
@@ -660,7 +662,7 @@ def build_parser(load_fly: bool = False) -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="time the simulator, the plant or a flight",
                        description="Median wall time of N runs, with the machine it ran on.")
-    p.add_argument("what", nargs="?", choices=("sim", "plant", "fly", "all"), default="sim")
+    p.add_argument("what", nargs="?", choices=("sim", "plant", "fly", "faults", "all"), default="sim")
     p.add_argument("--repeat", type=_count, default=3, metavar="N", help="runs [%(default)s]")
     p.add_argument("--duration", type=_positive, default=None, metavar="S",
                    help="simulated seconds for bench sim [the full 40 s]")

@@ -89,7 +89,8 @@ def truth_setpoints(path: Path, name: str = "SET_ATTITUDE_TARGET") -> list[tuple
     out = []
     for r in truth_rows(path):
         if r["kind"] == "setpoint" and r["name"] == name:
-            fields = {k: _value(v) for k, v in re.findall(r"(\w+)=(\[[^\]]*\]|\S+)", r["detail"])}
+            fields = {k: _value(v) for k, v in re.findall(r"(\w+)=(\[[^\]]*\]|\S+)",
+                                                          r["detail"] or "")}  # "": a cut last line
             out.append((float(r["t_s"]), fields))
     return out
 
