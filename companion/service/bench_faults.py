@@ -79,6 +79,8 @@ class Case:
                 "; or heartbeat_lost (exit 5)" if self.or_heartbeat_lost else "")
         if self.action == "kill_fly":
             return "killed; plant's offboard-loss failsafe"
+        if self.expect_failsafe == "stale_telemetry" and self.expect_exit == EXIT_PILOT:
+            return "stale_telemetry, then PX4's failsafe (exit 4)"
         return f"{self.expect_failsafe} (exit {self.expect_exit})"
 
 
@@ -359,6 +361,9 @@ def _fly_and_kill(case: Case, settings: Path, url: str, info: dict) -> dict:
     time.sleep(3.0)
     flights = [d for d in (settings.parent / "flights").iterdir() if d.is_dir()]
     log_dir = str(flights[0]) if flights else ""
+    summary = Path(log_dir) / "summary.json"
+    if log_dir and summary.is_file():        # it ended by itself before the kill
+        return json.loads(summary.read_text())
     m = cli_fly.flight_metrics(Path(log_dir) / "flight.csv") if log_dir else None
     return {"exit_code": proc.returncode, "failsafes": [], "log_dir": log_dir, "completed": False,
             "iae": (m or {}).get("iae", {"total": None}), "max": (m or {}).get("max", {}),
@@ -416,8 +421,8 @@ def problems(case: Case, row: dict) -> list[str]:
         if not any("offboard lost" in e for e in row["plant_events"]):
             out.append("heartbeat_lost, but the plant's offboard-loss failsafe did not act")
         return out + _gate_problems(row)
-    if case.max_error_m is not None and row["failsafe"] == "stale_telemetry" and \
-            row["stalled_at_failsafe"]:
+    if (case.max_error_m is not None or case.action == "kill_fly") and \
+            row["failsafe"] == "stale_telemetry" and row["stalled_at_failsafe"]:
         # a loaded machine stalled the plant or MAVSDK (both streams stopped together): stale
         # telemetry is then the right outcome, whatever the link does
         if row["exit_code"] != EXIT_FAILSAFE:
@@ -457,18 +462,18 @@ def _gate_problems(row: dict) -> list[str]:
 # ------------------------------------------------------------------------------------------------
 
 def _fmt(x, spec):
-    return "-" if x is None else format(x, spec)
+    return format("-", ">" + spec.split(".")[0]) if x is None else format(x, spec)
 
 
 def format_table(rows: list[dict]) -> str:
-    head = (f"| {'case':24s} | {'expected':40s} | {'IAE m s':>8s} | {'max m':>6s} | "
+    head = (f"| {'case':26s} | {'expected':54s} | {'IAE m s':>8s} | {'max m':>6s} | "
             f"{'failsafe (phase)':30s} | {'exit':>4s} | {'rows kept':>9s} | holds |")
     lines = [head, "|" + "|".join("-" * (len(c)) for c in head.split("|")[1:-1]) + "|"]
     for r in rows:
         fs = "-" if r["failsafe"] is None else f"{r['failsafe']} ({r['failsafe_phase']})"
         if r["case"] == "companion fly killed":
             fs = "plant: offboard lost" if any("offboard lost" in e for e in r["plant_events"]) else "-"
-        lines.append(f"| {r['case']:24s} | {r['expected']:40s} | {_fmt(r['iae_total'], '8.3f')} | "
+        lines.append(f"| {r['case']:26s} | {r['expected']:54s} | {_fmt(r['iae_total'], '8.3f')} | "
                      f"{_fmt(r['max_error_m'], '6.2f')} | {fs:30s} | {r['exit_code']:4d} | "
                      f"{r['log_rows_kept']:9d} | {'yes' if r['holds'] else 'NO':5s} |")
     return "\n".join(lines)

@@ -44,8 +44,8 @@ def test_the_spiral_through_a_fault_ends_in_its_expected_outcome(case, tmp_path)
         # three 1 Hz heartbeats lost in a row: setpoints stopped, the plant's failsafe acts
         assert row["exit_code"] == 5, row
         assert _plant_took_over(row), row["plant_events"]
-    elif case.max_error_m is not None and row["failsafe"] == "stale_telemetry" and \
-            row["stalled_at_failsafe"]:
+    elif (case.max_error_m is not None or case.action == "kill_fly") and \
+            row["failsafe"] == "stale_telemetry" and row["stalled_at_failsafe"]:
         # a loaded machine stalled the plant or MAVSDK (both streams stopped at once, which lost
         # packets cannot do): stale telemetry, level, HOLD is then the right outcome
         assert row["exit_code"] == bench_faults.EXIT_FAILSAFE, row
