@@ -1,0 +1,15 @@
+"""Suite-wide test settings: how the tiers share the two cores under pytest-xdist.
+
+The real-time flights (``tests/hil/test_fly_*.py``: MAVSDK against the plant, each flight a plant
+process at 1 kHz plus MAVSDK's threads) run one at a time, all in one xdist group
+(``--dist loadgroup``): two flights at once on a 2-core machine starve each other's plant and
+MAVSDK and trip the service's stale-telemetry failsafe (0.2 s), as a loaded machine does. Every
+other test is spread over both workers beside them.
+"""
+import pytest
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.nodeid.startswith("tests/hil/test_fly_"):
+            item.add_marker(pytest.mark.xdist_group("flights"))
