@@ -183,15 +183,17 @@ def assert_in_gate(fields: dict, limits, inner_loop: str) -> None:
 
 
 def snapshot_verdict(svc) -> tuple[str | None, bool]:
-    """(the failsafe the snapshot calls for, whether it holds a finite but absurd value)."""
+    """(the failsafe the snapshot calls for, whether it holds a finite but absurd value), in the
+    service's order: a finite position outside the fence first (checked before the step), then
+    anything non-finite, or an attitude that is no rotation (zero, denormal, huge)."""
     s = svc.snap
     vals = np.concatenate([s.p, s.v, s.q, s.omega])
+    if np.all(np.isfinite(s.p)) and check_geofence(s.p, svc.home, svc.cfg.failsafe) is not None:
+        return "geofence", False
     if not np.all(np.isfinite(vals)):
         return "non_finite", False
-    if not 0.5 < math.sqrt(float(s.q @ s.q)) < 2.0:
+    if not 0.5 < math.hypot(*s.q) < 2.0:
         return "non_finite", False          # no rotation: cannot be normalised safely
-    if check_geofence(s.p, svc.home, svc.cfg.failsafe) is not None:
-        return "geofence", False
     return None, bool(np.any(np.abs(vals) > 1e3))
 
 
