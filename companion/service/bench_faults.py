@@ -408,8 +408,21 @@ def _row(case: Case, s: dict, truth: Path, info: dict, wall_s: float) -> dict:
         else None,
         "log_dir": s.get("log_dir"), "wall_s": round(wall_s, 1), **info,
     }
+    row["stalled"] = stalled_before_the_fault(case, row)
     row["holds"] = not problems(case, row)
     return row
+
+
+def stalled_before_the_fault(case: Case, row: dict) -> bool:
+    """Did a stalled machine end the flight before the case's fault could? Stale telemetry with
+    both streams stopped together (:func:`_stalled`), in a case that does not expect it (or, the
+    plant killed, before the kill). The service's outcome is then right (level, HOLD), but the
+    case did not run as designed: the row says so instead of holding or not."""
+    if row["failsafe"] != "stale_telemetry" or not row["stalled_at_failsafe"]:
+        return False
+    if case.action == "kill_plant":
+        return "t_action_s" not in row
+    return case.expect_failsafe != "stale_telemetry"
 
 
 def problems(case: Case, row: dict) -> list[str]:
@@ -418,15 +431,17 @@ def problems(case: Case, row: dict) -> list[str]:
     if case.or_heartbeat_lost and row["failsafe"] == "heartbeat_lost":
         if row["exit_code"] != 5:
             out.append(f"heartbeat_lost with exit {row['exit_code']}, expected 5")
-        if not any("offboard lost" in e for e in row["plant_events"]):
+        if row["failsafe_phase"] in _OFFBOARD_PHASES and \
+                not any("offboard lost" in e for e in row["plant_events"]):
             out.append("heartbeat_lost, but the plant's offboard-loss failsafe did not act")
         return out + _gate_problems(row)
-    if (case.max_error_m is not None or case.action == "kill_fly") and \
-            row["failsafe"] == "stale_telemetry" and row["stalled_at_failsafe"]:
-        # a loaded machine stalled the plant or MAVSDK (both streams stopped together): stale
-        # telemetry is then the right outcome, whatever the link does
-        if row["exit_code"] != EXIT_FAILSAFE:
-            out.append(f"stale_telemetry with exit {row['exit_code']}, expected {EXIT_FAILSAFE}")
+    if row.get("stalled"):
+        # the machine stalled first: only what holds whatever the case (the gate, no command
+        # after a takeover, the exit status of what happened)
+        if row["exit_code"] not in (EXIT_FAILSAFE, EXIT_PILOT):
+            out.append(f"stale_telemetry with exit {row['exit_code']}, expected 3 (4 if taken)")
+        if row["commands_after_takeover"]:
+            out.append(f"{row['commands_after_takeover']} commands sent after the takeover")
         return out + _gate_problems(row)
     if row["exit_code"] != case.expect_exit:
         out.append(f"exit {row['exit_code']}, expected {case.expect_exit}")
@@ -449,6 +464,9 @@ def problems(case: Case, row: dict) -> list[str]:
         if row["t_last_row_s"] is None or row["t_last_row_s"] < 3.0 - 1.0:
             out.append(f"the log ends at {row['t_last_row_s']} s of tracking, killed at ~3 s")
     return out
+
+
+_OFFBOARD_PHASES = ("TRANSITION", "TRACKING", "END_HOLD")
 
 
 def _gate_problems(row: dict) -> list[str]:
@@ -475,7 +493,8 @@ def format_table(rows: list[dict]) -> str:
             fs = "plant: offboard lost" if any("offboard lost" in e for e in r["plant_events"]) else "-"
         lines.append(f"| {r['case']:26s} | {r['expected']:54s} | {_fmt(r['iae_total'], '8.3f')} | "
                      f"{_fmt(r['max_error_m'], '6.2f')} | {fs:30s} | {r['exit_code']:4d} | "
-                     f"{r['log_rows_kept']:9d} | {'yes' if r['holds'] else 'NO':5s} |")
+                     f"{r['log_rows_kept']:9d} | "
+                     f"{'stall' if r.get('stalled') else 'yes' if r['holds'] else 'NO':5s} |")
     return "\n".join(lines)
 
 

@@ -40,15 +40,21 @@ def test_the_spiral_through_a_fault_ends_in_its_expected_outcome(case, tmp_path)
     flight = next(flight.iterdir())
     fs = row["failsafes"]
     # ... and the flight ended as the case says
+    assert row["commands_after_takeover"] in (None, 0), row
+    if row["stalled"]:
+        # a loaded machine stalled the plant or MAVSDK first (both streams stopped at once, which
+        # lost packets cannot do): the service did right (stale telemetry: level, HOLD), but the
+        # case's fault did not get its turn
+        assert row["exit_code"] in (bench_faults.EXIT_FAILSAFE, bench_faults.EXIT_PILOT), row
+        assert bench_faults.problems(case, row) == []
+        pytest.skip(f"the machine stalled before the fault: {row['failsafes']} in "
+                    f"{row['failsafe_phase']}")
     if case.or_heartbeat_lost and row["failsafe"] == "heartbeat_lost":
-        # three 1 Hz heartbeats lost in a row: setpoints stopped, the plant's failsafe acts
+        # three 1 Hz heartbeats lost in a row: setpoints stopped, exit 5; once in OFFBOARD, the
+        # plant's offboard-loss failsafe acts
         assert row["exit_code"] == 5, row
-        assert _plant_took_over(row), row["plant_events"]
-    elif (case.max_error_m is not None or case.action == "kill_fly") and \
-            row["failsafe"] == "stale_telemetry" and row["stalled_at_failsafe"]:
-        # a loaded machine stalled the plant or MAVSDK (both streams stopped at once, which lost
-        # packets cannot do): stale telemetry, level, HOLD is then the right outcome
-        assert row["exit_code"] == bench_faults.EXIT_FAILSAFE, row
+        if row["failsafe_phase"] in ("TRANSITION", "TRACKING", "END_HOLD"):
+            assert _plant_took_over(row), row["plant_events"]
     elif case.max_error_m is not None:
         assert row["exit_code"] == 0 and fs == [] and row["completed"], row
         assert row["max_error_m"] < case.max_error_m, row
@@ -74,12 +80,8 @@ def test_the_spiral_through_a_fault_ends_in_its_expected_outcome(case, tmp_path)
         assert fs and fs[0] == case.expect_failsafe, row
         if case.expect_phase is not None:
             assert row["failsafe_phase"] == case.expect_phase, row
-    if row["commands_after_takeover"] is not None:
-        # the pilot's (or the autopilot's) vehicle: no command sent after the takeover
-        assert row["commands_after_takeover"] == 0, row
-        if case.expect_exit == bench_faults.EXIT_PILOT and case.action is None and \
-                "silence_at_s" in case.link:
-            assert _plant_took_over(row), row["plant_events"]   # the 2 s gap: PX4's failsafe
+    if case.expect_exit == bench_faults.EXIT_PILOT and "silence_at_s" in case.link:
+        assert _plant_took_over(row), row["plant_events"]       # the 2 s gap: PX4's failsafe
     # the bench's own verdict on the row agrees
     assert bench_faults.problems(case, row) == []
     assert row["holds"]
