@@ -368,6 +368,8 @@ def cmd_report(args, argv) -> int:
 def cmd_bench(args, argv) -> int:
     from companion import bench
 
+    if args.what == "faults":        # the fault matrix (minutes, real time): its own table
+        return importlib.import_module("companion.service.bench_faults").run(args)
     if args.what is None:               # companion bench [--quick]: the summary object
         r = bench.bench_summary(quick=args.quick, controller=args.controller)
         print(json.dumps(jsonable(r)) if args.json else bench.format_summary(r))
@@ -505,7 +507,7 @@ def build_parser(load_fly: bool = False) -> argparse.ArgumentParser:
                        description="Median wall time of N runs, with the machine it ran on. "
                                    "Without WHAT: the summary (control step, simulator and plant "
                                    "speed, and with a flight loop jitter and memory).")
-    p.add_argument("what", nargs="?", choices=("step", "sim", "plant", "fly", "all"), default=None)
+    p.add_argument("what", nargs="?", choices=("step", "sim", "plant", "fly", "faults", "all"), default=None)
     p.add_argument("--controller", default=None, metavar="NAME|FILE",
                    help="bench step / the summary: this gain preset or file only "
                         "[step: every shipped one; summary: companion.yaml's]")

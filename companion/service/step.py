@@ -27,7 +27,7 @@ import numpy as np
 
 from companion.core import quaternion as quat
 from companion.service import setpoint as sp
-from companion.service.failsafe import check_finite
+from companion.service.failsafe import Failsafe, Verdict, check_finite
 
 
 @dataclass(frozen=True)
@@ -92,6 +92,8 @@ class ControlStep:
         and its :class:`StepInfo`. Raises :class:`~companion.service.setpoint.UnsafeSetpoint`
         (a :class:`~companion.core.errors.NonFiniteError` for NaN/inf) for what must not be sent."""
         bad = check_finite(position=snap.p, velocity=snap.v, attitude=snap.q, angular_velocity=snap.omega)
+        if bad is None and not 0.5 < math.hypot(*snap.q) < 2.0:   # zero, denormal, huge: no rotation
+            bad = Verdict(Failsafe.NON_FINITE, f"non-finite attitude: |q| = {math.hypot(*snap.q):.3g}")
         if bad is not None:
             raise sp.NonFiniteSetpoint(bad.detail)
         if self.setpoints == "position":

@@ -40,7 +40,7 @@ class Snapshot:
     def yaw(self) -> float:
         """The heading now (0 before a usable attitude)."""
         q = self.q
-        if np.all(np.isfinite(q)) and float(q @ q) > 0.5:
+        if 0.5 < math.hypot(*q) < 2.0:         # finite, and a rotation (not zero, denormal, huge)
             return float(quat.to_euler(quat.qnormalize(q))[2])
         return 0.0
 
