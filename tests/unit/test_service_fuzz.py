@@ -31,6 +31,7 @@ from companion.service import cli_fly
 from companion.service.failsafe import check_geofence
 from companion.service.hover_thrust import HoverThrustEstimator
 from companion.service.modes import decode_heartbeat
+from companion.service.machine import Event, State
 from companion.service.service import FlightService, Phase
 
 # bounded and derandomized (the same examples on every run); no shrinking, so that a failure is
@@ -96,21 +97,31 @@ class EventSink:
 
 
 def tracking_service(inner_loop: str):
-    """A FlightService half-way into tracking ``hover`` at 2.5 m, with good telemetry so far."""
+    """A FlightService half-way into tracking ``hover`` at 2.5 m, with good telemetry so far.
+
+    Brought there the way ``_sequence`` brings it, through the service's own state: the hover
+    estimate and home are set, the vehicle is claimed (armed) and settled in its take-off modes,
+    the stream starts, OFFBOARD is asked for and an OFFBOARD heartbeat confirms it (through the
+    service's heartbeat handler), then the transition begins and ends: the machine is in
+    TRACKING, tracking from grid step 0."""
     pr = prepared(inner_loop)
-    pr.loop_ctl.reset()
-    if pr.att_loop is not None:
-        pr.att_loop.reset()
     link, log = QueueLink(), EventSink()
     svc = FlightService(pr.cfg, link, pr.setup.trajectory, pr.loop_ctl, pr.setup.vehicle.mass_kg,
                         pr.setup.vehicle.g, attitude_loop=pr.att_loop, log=log,
                         term_names=pr.term_names)
     svc.hover = HoverThrustEstimator(pr.setup.vehicle.hover_thrust_norm, g=pr.setup.vehicle.g)
-    svc.home = np.zeros(3)
-    svc._arm_requested, svc._in_offboard_ever = True, True
-    svc._our_modes = {"OFFBOARD"}
-    svc._streaming = True
-    svc.phase, svc._track_start_k, svc._grid_k = Phase.TRACKING, 0, 0
+    svc.refs.home = np.zeros(3)
+    svc.owner.claim(None)                              # the arm request
+    svc.owner.settle(svc.owner.takeoff_modes())        # in the air, in the take-off's mode
+    svc.control.reset()                                # fresh controller memories
+    svc.machine.fire(Event.START_STREAM)
+    svc.machine.fire(Event.ASK_OFFBOARD)
+    svc.owner.asked("OFFBOARD")                        # DO_SET_MODE OFFBOARD goes out
+    svc._on_heartbeat(100.0 - STEP_S, dict(OFFBOARD_HB))  # shown: OFFBOARD_SEEN, ours from now on
+    svc.machine.fire(Event.BEGIN_TRANSITION)
+    svc.machine.fire(Event.REACHED_START)              # tracking starts at grid step 0
+    assert svc.machine.state is State.TRACKING and svc.owner.our_modes == {"OFFBOARD"}
+    assert svc._traj_time() == 0.0 and svc.verdict is None
     return svc, link, log
 
 
@@ -200,8 +211,9 @@ def snapshot_verdict(svc) -> tuple[str | None, bool]:
 def fly_steps(svc, link, injections, n_steps=60):
     """Good telemetry every step with the hostile messages mixed in; returns the failsafe each
     step's snapshot called for (and whether a value was absurd) up to the first one."""
-    handlers = {"LOCAL_POSITION_NED": svc._on_position, "ATTITUDE_QUATERNION": svc._on_attitude,
-                "HEARTBEAT": svc._on_heartbeat, "EXTENDED_SYS_STATE": svc._on_extended_state,
+    tm = svc.telemetry                    # the handlers ``_connect`` gives the stream tasks
+    handlers = {"LOCAL_POSITION_NED": tm.on_position, "ATTITUDE_QUATERNION": tm.on_attitude,
+                "HEARTBEAT": svc._on_heartbeat, "EXTENDED_SYS_STATE": tm.on_extended_state,
                 "STATUSTEXT": svc._on_statustext}
     by_step = {}
     for k, msg, back_s in injections:
@@ -219,7 +231,7 @@ def fly_steps(svc, link, injections, n_steps=60):
             if expected is None and svc.verdict is None:
                 expected, a = snapshot_verdict(svc)
                 absurd = absurd or a
-            svc._step(now, 0.0)
+            svc._step(now, 0.0)           # one tick, on grid step k (as ``_control_loop`` does)
             svc._grid_k += 1
 
     asyncio.run(run())
