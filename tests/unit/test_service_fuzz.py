@@ -30,8 +30,8 @@ from companion.core import quaternion as quat
 from companion.service import cli_fly
 from companion.service.failsafe import check_geofence
 from companion.service.hover_thrust import HoverThrustEstimator
-from companion.service.modes import decode_heartbeat
 from companion.service.machine import Event, State
+from companion.service.modes import decode_heartbeat
 from companion.service.service import FlightService, Phase
 
 # bounded and derandomized (the same examples on every run); no shrinking, so that a failure is
