@@ -55,6 +55,13 @@ def _arr(value, shape_tail: tuple, name: str, n: int | None = None) -> np.ndarra
     return a
 
 
+def _times(value) -> np.ndarray:
+    t = _arr(value, (), "t_s")
+    if t.shape[0] == 0 or not np.isfinite(t).all() or np.any(np.diff(t) < 0):
+        raise ValueError("t_s: at least one time, finite and non-decreasing")
+    return t
+
+
 @dataclass(frozen=True)
 class SetpointStream:
     """A recorded SET_ATTITUDE_TARGET stream, in sending order.
@@ -72,12 +79,8 @@ class SetpointStream:
 
     def __post_init__(self) -> None:
         s = object.__setattr__
-        t = _arr(self.t_s, (), "t_s")
+        t = _times(self.t_s)
         n = t.shape[0]
-        if n == 0:
-            raise ValueError("t_s: at least one setpoint")
-        if not np.isfinite(t).all() or np.any(np.diff(t) < 0):
-            raise ValueError("t_s: finite and non-decreasing")
         s(self, "t_s", t)
         s(self, "type_mask", np.array(_arr(self.type_mask, (), "type_mask", n), dtype=int))
         s(self, "q", _arr(self.q, (4,), "q", n))
@@ -113,10 +116,8 @@ class PositionStream:
 
     def __post_init__(self) -> None:
         s = object.__setattr__
-        t = _arr(self.t_s, (), "t_s")
+        t = _times(self.t_s)
         n = t.shape[0]
-        if n == 0 or not np.isfinite(t).all() or np.any(np.diff(t) < 0):
-            raise ValueError("t_s: at least one time, finite and non-decreasing")
         s(self, "t_s", t)
         for name in ("pos", "vel", "acc"):
             s(self, name, _arr(getattr(self, name), (3,), name, n))
