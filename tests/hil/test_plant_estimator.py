@@ -27,7 +27,7 @@ def _hover(scenario: dict, seconds: float, seed: int = 0, truth_csv=None):
         plant.step(10)
     rows = []
     for _ in range(int(seconds / 0.02)):
-        plant.step(20)
+        plant.run_for(0.02)
         plant.take_output()
         sent_p = plant.telemetry._measured()[0]              # the position telemetry carries
         rows.append((plant.t_s, *plant.x[0:3], *sent_p))
@@ -103,7 +103,7 @@ def test_the_attitude_estimate_wanders_by_about_a_degree_and_telemetry_carries_i
         plant.step(10)
     errs = []
     for _ in range(1500):
-        plant.step(40)
+        plant.run_for(0.04)
         plant.take_output()
         q_true = np.array(plant.x[6:10])
         q_sent = np.array(plant.telemetry._measured()[2])
