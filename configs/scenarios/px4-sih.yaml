@@ -8,10 +8,6 @@ notes: "PX4 SITL SIH quadx (the px4-sih reference): SIH vehicle, the airframe's 
 vehicle: sih
 autopilot: px4
 seed: 0
-# 500 Hz physics, one step per rate-loop step (PX4's rate loop runs at the gyro rate): the step
-# test and PX4's position control come out the same as at 1 kHz, and the plant runs twice as fast
-# (~12x real time in lockstep on the shared development machine, where 1 kHz was ~10x).
-physics_hz: 500
 home: {lat_deg: 47.397743, lon_deg: 8.545594, alt_m: 489.4}   # SIH_LOC_LAT0 / LON0 / H0
 # EKF2's estimate between SIH's truth and everything that reads the position (hil/estimator.py);
 # the schema's defaults are matched to this reference's estimate-minus-truth.
