@@ -223,9 +223,8 @@ class Sequencer:
         cfg = self.cfg
         await self._connect()
         self.say("waiting for a position estimate")
-        await self._wait_for("a position estimate and a heartbeat", lambda: self.telemetry.estimate_ok(
-            self.clock.now(), cfg.failsafe.position_max_age_s) and self.snap.mode is not None,
-                             cfg.estimate_timeout_s)
+        await self._wait_for("a position estimate", lambda: self.telemetry.estimate_ok(
+            self.clock.now(), cfg.failsafe.position_max_age_s), cfg.estimate_timeout_s)
         if self.link.autopilot == "ardupilot":
             await self._check_ardupilot()
         hover0 = await self._read_hover_thrust()
