@@ -7,11 +7,13 @@ minimum and the maximum wall time with the machine it ran on. ``bench plant`` re
 ``python -m hil bench --json --repeats N`` (the plant is a separate process: this module never imports
 ``hil``); ``bench fly`` is the flight service's (``companion.service.bench_fly.run``).
 
-``bench step`` (:func:`bench_step`) times one position-loop step (``PositionLoop.update``: the
-controller of eqs. 15-18 and the thrust and attitude of Fig. 2) for each shipped gain file, replayed
-over the states of a simulated flight, and each fractional operator's step against its memory
-length (GL, eq. 14) or filter order (Oustaloup). :func:`time_calls` times any zero-argument
-callable, so that the whole flight step can be timed the same way. ``companion bench`` alone
+``bench step`` (:func:`bench_step`) times, for each shipped gain file (and inner loop it can fly),
+the whole flight control step as ``companion fly`` runs it each tick (:func:`flight_step_callable`:
+the service's own ControlStep, FlightReference and log-row building, the send left out), and,
+as a separate figure, one position-loop step alone (``PositionLoop.update``: the controller of
+eqs. 15-18 and the thrust and attitude of Fig. 2), both replayed over the states of a simulated
+flight, and each fractional operator's step against its memory length (GL, eq. 14) or filter
+order (Oustaloup). :func:`time_calls` times any zero-argument callable. ``companion bench`` alone
 (:func:`bench_summary`) prints the issue's summary object.
 
 Timing lives here and only here: tests never assert on speed (a shared machine is noisy).
@@ -241,6 +243,107 @@ def position_step_callable(controller: str, flight_s: float = 10.0):
     return step, info
 
 
+def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_s: float = 10.0):
+    """A zero-argument callable doing one whole flight control step per call, as ``companion fly``
+    runs it each tick (the send left out): the phase's reference
+    (:class:`~companion.service.reference.FlightReference`, with its due events), the
+    :class:`~companion.service.step.ControlStep` (telemetry gate, position loop, hover-thrust
+    scaling, ``inner_loop="companion"``'s attitude loop, setpoint gates), the SET_ATTITUDE_TARGET
+    fields and the flight log's row (:func:`companion.service.recorder.row_values`). The loops and
+    settings are ``companion fly --controller NAME --inner-loop ...``'s (configs/companion.yaml).
+
+    The snapshots replayed in a ring are a simulated flight of ``flight_s`` seconds of the
+    trajectory (still air) on the vehicle the gains are designed for, after the service's hold
+    (``prestream_s``) and transition, with an end hold of 0.5 s. Returns ``(fn, info)``."""
+    import argparse
+
+    import numpy as np
+
+    from companion import scenario as sc
+    from companion.service import cli_fly
+    from companion.service import recorder as rec
+    from companion.service.machine import State
+    from companion.service.reference import FlightReference
+    from companion.service.step import ControlStep
+    from companion.service.telemetry import Snapshot
+    from companion.service.transition import QuinticTransition
+
+    sub = argparse.ArgumentParser().add_subparsers()
+    args = cli_fly.add_parser(sub).parse_args(["--controller", controller, "--inner-loop", inner_loop,
+                                               "--log-dir", os.devnull])
+    pr = cli_fly.prepare(args)
+    cfg, setup = pr.cfg, pr.setup
+    vehicle, trajectory = _vehicle_for(Path(controller).stem)
+    scen = sc.load_scenario(trajectory, vehicle, controller, "none")
+    res = sc.run_scenario(scen, duration_s=min(flight_s, scen.duration_s), seed=0)
+    t_sim = np.asarray(res.t, dtype=float)
+
+    def snap_at(t_s: float) -> Snapshot:
+        k = min(int(np.searchsorted(t_sim, t_s)), len(t_sim) - 1)
+        return Snapshot(p=np.array(res.p[k], float), v=np.array(res.v[k], float), position_rx_s=0.0,
+                        q=np.array(res.q[k], float), omega=np.array(res.omega[k], float),
+                        attitude_rx_s=0.0, acc_up=0.0)
+
+    control = ControlStep(pr.loop_ctl, setup.vehicle.mass_kg, setup.vehicle.g, cfg.limits,
+                          setpoints=cfg.setpoints, inner_loop=cfg.inner_loop, attitude_loop=pr.att_loop)
+    refs = FlightReference(setup.trajectory, cfg.step_s, min(flight_s, setup.trajectory.duration_s),
+                           cfg.origin)
+    cols = rec.columns(pr.term_names)
+    first = snap_at(0.0)
+    refs.home = first.p.copy()
+    p0, v0, a0, yaw0 = refs.sample(0.0)
+    dur = QuinticTransition.duration_for(first.p, first.v, p0, v0, cfg.transition_speed_m_s,
+                                         cfg.transition_accel_m_s2, cfg.transition_min_s)
+    n_pre = int(round(cfg.prestream_s / cfg.step_s))
+    n_end = int(round(0.5 / cfg.step_s))
+    # the snapshots: at rest before tracking, then the simulated flight, then its last state
+    snaps = [first] * (n_pre + int(math.ceil(dur / cfg.step_s)) + 1)
+    snaps += [snap_at(k * cfg.step_s) for k in range(int(math.ceil(refs.duration_s / cfg.step_s)) + 1)]
+    snaps += [snap_at(t_sim[-1])] * n_end
+    hover = setup.vehicle.hover_thrust_norm
+    after = {State.PRESTREAM: State.TRANSITION, State.TRANSITION: State.TRACKING,
+             State.TRACKING: State.END_HOLD}
+    st = {"k": 0, "state": State.PRESTREAM}
+
+    def start():
+        control.reset()
+        refs.hold(first.p, first.yaw())
+        refs.transition = QuinticTransition(first.p, np.zeros(3), np.zeros(3), first.yaw(),
+                                            p0, v0, a0, yaw0, dur)
+        refs.phase_start_k, refs.track_start_k = 0, None
+        st["k"], st["state"] = 0, State.PRESTREAM
+
+    start()
+
+    def step():
+        k = st["k"]
+        if k == len(snaps):                     # the flight is over: again from the start
+            start()
+            k = 0
+        state = st["state"]
+        if state is State.PRESTREAM and k == n_pre or refs.due(state, k) is not None:
+            # what the service's machine and its entry actions do on these events
+            state = st["state"] = after[state]
+            refs.phase_start_k = k
+            if state is State.TRACKING:
+                refs.track_start_k = k
+            elif state is State.END_HOLD:
+                refs.hold_end()
+        snap = snaps[k]
+        setp, info = control.compute(snap, refs.at(state, k), hover, cfg.step_s)
+        fields = setp.fields(10 * k)
+        row = rec.row_values(cols, rec.Row(k * cfg.step_s, int(state.phase), state is State.TRACKING,
+                                           snap, setp, info, hover, 0.0, 0.0, 0.0, 0.0))
+        st["k"] = k + 1
+        return fields, row
+
+    info = {"controller": setup.controller_name, "type": setup.gains["position"]["type"],
+            "inner_loop": cfg.inner_loop, "vehicle": setup.vehicle_name,
+            "trajectory": setup.trajectory_name, "rate_hz": 1.0 / cfg.step_s,
+            "replayed_steps": len(snaps)}
+    return step, info
+
+
 GL_MEMORIES = (50, 100, 200, 400, 800)
 OUSTALOUP_ORDERS = (2, 3, 5, 8)
 
@@ -263,17 +366,40 @@ def operator_steps(n: int) -> list[dict]:
     return out
 
 
+FLIGHT_STEP_WHAT = ("the whole flight control step of companion fly (reference, telemetry gate, "
+                    "position loop, hover scaling, inner loop, setpoint gates, "
+                    "SET_ATTITUDE_TARGET fields, log row; the send left out)")
+
+
+def _has_attitude(controller: str) -> bool:
+    """The gain file has an ``attitude`` section (``--inner-loop companion`` can fly it)."""
+    from companion import config
+
+    try:
+        import yaml
+
+        data = yaml.safe_load(Path(config.resolve_preset("gains", controller)).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and data.get("attitude") is not None
+
+
 def bench_step(controllers: list[str] | None = None, n: int = 5000, operators: bool = True) -> dict:
     """``companion bench step``: per-call cost of one position-loop step for each controller
     (default: every shipped gain file) and of each fractional operator; with the machine."""
     names = controllers or shipped_controllers()
-    steps = []
+    flight, steps = [], []
     for name in names:
+        inner = ("autopilot", "companion") if _has_attitude(name) else ("autopilot",)
+        for inner_loop in inner:
+            fn, info = flight_step_callable(name, inner_loop)
+            flight.append({**info, **time_calls(fn, n)})
         fn, info = position_step_callable(name)
         steps.append({**info, **time_calls(fn, n)})
-    out = {"bench": "step", "what": "PositionLoop.update: controller (eqs. 15-18), thrust and "
-                                    "attitude (Fig. 2); not the flight service's whole step",
-           "calls": n, "position_step": steps, "timer_us": time_calls(lambda: None, n)["median_us"],
+    out = {"bench": "step", "what": FLIGHT_STEP_WHAT, "calls": n, "flight_step": flight,
+           "position_what": "PositionLoop.update alone: controller (eqs. 15-18), thrust and "
+                            "attitude (Fig. 2)",
+           "position_step": steps, "timer_us": time_calls(lambda: None, n)["median_us"],
            "machine": machine_info()}
     if operators:
         out["operators"] = operator_steps(n)
@@ -283,9 +409,15 @@ def bench_step(controllers: list[str] | None = None, n: int = 5000, operators: b
 def format_step(r: dict) -> str:
     """A human-readable summary of :func:`bench_step`'s result."""
     m = r["machine"]
-    lines = [f"step bench: {r['what']}; {r['calls']} calls each, microseconds per call "
+    lines = [f"step bench: {r['calls']} calls each, microseconds per call "
              f"(timer {r['timer_us']:.2f} us included)",
-             f"  {'controller':<20}{'type':<14}{'median':>9}{'p99':>9}{'max':>9}"]
+             f"flight step: {r['what']}",
+             f"  {'controller':<20}{'inner loop':<14}{'median':>9}{'p99':>9}{'max':>9}"]
+    for s in r.get("flight_step", []):
+        lines.append(f"  {s['controller']:<20}{s['inner_loop']:<14}{s['median_us']:>9.1f}"
+                     f"{s['p99_us']:>9.1f}{s['max_us']:>9.1f}")
+    lines += [f"position loop only: {r.get('position_what', 'PositionLoop.update')}",
+              f"  {'controller':<20}{'type':<14}{'median':>9}{'p99':>9}{'max':>9}"]
     for s in r["position_step"]:
         lines.append(f"  {s['controller']:<20}{s['type']:<14}{s['median_us']:>9.1f}"
                      f"{s['p99_us']:>9.1f}{s['max_us']:>9.1f}")
@@ -336,16 +468,18 @@ def _fly_summary(repeat: int) -> tuple[dict | None, str | None]:
 def bench_summary(quick: bool = False, controller: str | None = None) -> dict:
     """``companion bench [--quick] --json``: the issue's keys, measured here or null with the reason.
 
-    ``control_step_us``: ``PositionLoop.update`` for the flight's default controller (the whole
-    flight step is not a unit yet); ``sim_x_realtime``: the paper scenario; ``plant_x_realtime``:
+    ``control_step_us``: the whole flight control step (:func:`flight_step_callable`) for the
+    flight's default controller, ``position_step_us`` its ``PositionLoop.update`` alone; ``sim_x_realtime``: the paper scenario; ``plant_x_realtime``:
     the plant in lockstep; ``loop_jitter_ms.p99_100hz`` (the loop's lateness, p99), ``rss_mb``
     (peak resident memory of this process, which flies in-process) and ``send_latency_ms`` from
     ``bench fly``, which ``--quick`` leaves out (under a minute).
     """
     why = dict(NOT_MEASURED)
     name = controller or default_flight_controller() or "fopid-splane"
-    fn, info = position_step_callable(name)
+    fn, info = flight_step_callable(name)
     step = time_calls(fn, 2000 if quick else 10000)
+    pfn, pinfo = position_step_callable(name)
+    pos = time_calls(pfn, 2000 if quick else 10000)
     sim = bench_sim(repeat=1 if quick else 3)
     try:
         plant = bench_plant(1 if quick else 3)
@@ -372,7 +506,9 @@ def bench_summary(quick: bool = False, controller: str | None = None) -> dict:
     return {
         "bench": "summary", "quick": quick,
         "control_step_us": {"median": step["median_us"], "p99": step["p99_us"],
-                            "max": step["max_us"], "what": "PositionLoop.update", **info},
+                            "max": step["max_us"], "what": "the whole flight control step", **info},
+        "position_step_us": {"median": pos["median_us"], "p99": pos["p99_us"], "max": pos["max_us"],
+                             "what": "PositionLoop.update", **pinfo},
         "loop_jitter_ms": {"p99_100hz": jitter_100, "p99_250hz": None},
         "latency_ms": {"p99": None},
         "send_latency_ms": send,
@@ -392,6 +528,9 @@ def format_summary(r: dict) -> str:
     c = r["control_step_us"]
     lines = [f"control step ({c['what']}, {c['controller']}): median {c['median']:.1f} us, "
              f"p99 {c['p99']:.1f} us, max {c['max']:.1f} us",
+             *([f"position loop only ({r['position_step_us']['what']}): median "
+                f"{r['position_step_us']['median']:.1f} us, p99 {r['position_step_us']['p99']:.1f} us"]
+               if r.get("position_step_us") else []),
              f"loop jitter p99: 100 Hz {v(r['loop_jitter_ms']['p99_100hz'], '.3f')} ms, "
              f"250 Hz {v(r['loop_jitter_ms']['p99_250hz'], '.3f')} ms",
              f"latency p99 {v(r['latency_ms']['p99'], '.3f')} ms; rss {v(r['rss_mb'], '.1f')} MB",
