@@ -73,8 +73,8 @@ def _error(r: Row):
 def _term(name: str):
     def get(r: Row):
         cmd = r.info.command
-        val = cmd.terms.get(name) if cmd is not None else None
-        return [float(x) for x in val] if val is not None else NAN3
+        val = cmd.terms_f.get(name) if cmd is not None else None
+        return val if val is not None else NAN3
     return get
 
 
@@ -101,7 +101,7 @@ def columns(term_names: tuple[str, ...]) -> list[Column]:
         Column(("thrust_n",), lambda r: (_cmd(r, "thrust_n", math.nan),)),
         _per_axis("rate_cmd_{}_rad_s", lambda r: r.setp.body_rates if r.setp.body_rates is not None else NAN3),
         _per_axis("e_{}_m", _error),
-        _per_axis("accel_cmd_{}_m_s2", lambda r: _cmd(r, "accel", NAN3)),
+        _per_axis("accel_cmd_{}_m_s2", lambda r: _cmd(r, "accel_f", NAN3)),
     ]
     cols += [_per_axis(f"term_{n}_{{}}_m_s2", _term(n)) for n in term_names]
     cols += [
@@ -126,10 +126,12 @@ def header(cols: list[Column]) -> list[str]:
 def row_values(cols: list[Column], r: Row) -> list:
     out: list = []
     for c in cols:
-        vals = c.get(r)
-        if len(vals) != len(c.names):
-            raise ValueError(f"column {c.names[0]}: {len(vals)} values for {len(c.names)} names")
-        out.extend(vals)
+        out.extend(c.get(r))
+    if len(out) != sum(len(c.names) for c in cols):    # which column is wrong: the slow way
+        for c in cols:
+            vals = c.get(r)
+            if len(vals) != len(c.names):
+                raise ValueError(f"column {c.names[0]}: {len(vals)} values for {len(c.names)} names")
     return out
 
 

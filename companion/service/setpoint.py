@@ -94,7 +94,7 @@ def level(yaw: float) -> np.ndarray:
     return quat.from_euler(0.0, 0.0, yaw)
 
 
-def limit_tilt(q: np.ndarray, tilt_max_rad: float) -> tuple[np.ndarray, bool]:
+def limit_tilt(q, tilt_max_rad: float) -> tuple[np.ndarray, bool]:
     """q with the thrust axis tilted at most ``tilt_max_rad`` from vertical.
 
     The correction is the smallest rotation that does it: about the earth-frame axis
@@ -102,33 +102,80 @@ def limit_tilt(q: np.ndarray, tilt_max_rad: float) -> tuple[np.ndarray, bool]:
     attitude changes by exactly the excess and no more (the heading moves only as much as the
     tilt change forces it to).
     """
-    z_b = quat.to_rotation_matrix(q)[:, 2]
-    tilt = math.acos(float(np.clip(z_b[2], -1.0, 1.0)))
+    out, tilted = _limit_tilt_f(*unit4(q), tilt_max_rad)
+    return np.array(out), tilted
+
+
+def unit4(q) -> tuple[float, float, float, float]:
+    """q / |q| as 4 floats (as :func:`companion.core.quaternion.qnormalize`)."""
+    w, x, y, z = q.tolist() if type(q) is np.ndarray else (float(c) for c in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n) or n < 1e-12:
+        raise ValueError(f"cannot normalise quaternion {[w, x, y, z]}")
+    return w / n, x / n, y / n, z / n
+
+
+def _canonical(w, x, y, z) -> tuple[float, float, float, float]:
+    """The representative with w >= 0 (as :func:`companion.core.quaternion.qcanonical`)."""
+    for c in (w, x, y, z):
+        if c != 0.0:
+            return (-w, -x, -y, -z) if c < 0.0 else (w, x, y, z)
+    return w, x, y, z
+
+
+def _limit_tilt_f(w, x, y, z, tilt_max_rad: float) -> tuple[tuple, bool]:
+    """:func:`limit_tilt` on the 4 floats of a unit quaternion (no arrays)."""
+    # the thrust axis z_b: the third column of R(q) (eq. 3)
+    zx, zy, zz = 2 * (w * y + x * z), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
+    tilt = math.acos(min(max(zz, -1.0), 1.0))
     if tilt <= tilt_max_rad + 1e-12:
-        return q, False
-    axis = np.cross(z_b, np.array([0.0, 0.0, 1.0]))
-    n = float(np.linalg.norm(axis))
+        return (w, x, y, z), False
+    ax, ay = zy, -zx                        # z_b x e_z (its z component is 0)
+    n = math.sqrt(ax * ax + ay * ay)
+    az = 0.0
     if n < 1e-9:        # upside down exactly: tilt about the body x axis as seen from earth
-        axis, n = quat.to_rotation_matrix(q)[:, 0], 1.0
-    corr = quat.from_axis_angle(axis / n, tilt - tilt_max_rad)
-    return quat.qcanonical(quat.qnormalize(quat.qmul(corr, q))), True
+        ax, ay, az, n = 1 - 2 * (y * y + z * z), 2 * (w * z + x * y), 2 * (x * z - w * y), 1.0
+    half = 0.5 * (tilt - tilt_max_rad)
+    s = math.sin(half) / n
+    cw, cx, cy, cz = math.cos(half), ax * s, ay * s, az * s      # the correction, axis-angle
+    # q_corr (x) q, normalised and canonical
+    return _canonical(*unit4((cw * w - cx * x - cy * y - cz * z,
+                               cw * x + cx * w + cy * z - cz * y,
+                               cw * y - cx * z + cy * w + cz * x,
+                               cw * z + cx * y - cy * x + cz * w))), True
 
 
 def _all_finite(*xs) -> bool:
-    return all(bool(np.all(np.isfinite(np.asarray(x, dtype=float)))) for x in xs)
+    for x in xs:
+        if type(x) is float:
+            if not math.isfinite(x):
+                return False
+        elif type(x) is tuple:
+            for c in x:
+                if not math.isfinite(c):
+                    return False
+        elif not bool(np.all(np.isfinite(np.asarray(x, dtype=float)))):
+            return False
+    return True
 
 
 def gate_attitude(q_d, limits: Limits) -> tuple[np.ndarray, bool]:
     """The wanted attitude as it may go out: finite, unit, canonical and within the hard tilt
     limit (:func:`limit_tilt`); also what the rate form (``--inner-loop companion``) steers to.
     Returns ``(q, tilt_limited)``; raises UnsafeSetpoint for a non-finite or zero quaternion."""
+    q, tilted = gate_attitude_f(q_d, limits)
+    return np.array(q), tilted
+
+
+def gate_attitude_f(q_d, limits: Limits) -> tuple[tuple, bool]:
+    """:func:`gate_attitude` with the quaternion as a tuple of 4 floats (the flight's path)."""
     if not _all_finite(q_d):
         raise NonFiniteSetpoint(f"non-finite attitude: q={q_d}")
     try:
-        q = quat.qcanonical(quat.qnormalize(q_d))
+        q = _canonical(*unit4(q_d))
     except ValueError as exc:
         raise UnsafeSetpoint(str(exc)) from exc
-    return limit_tilt(q, limits.tilt_max_rad)
+    return _limit_tilt_f(*q, limits.tilt_max_rad)
 
 
 def make_attitude_setpoint(q_d, thrust_norm: float, limits: Limits) -> Setpoint:
@@ -147,7 +194,9 @@ def make_rate_setpoint(rates, thrust_norm: float, limits: Limits, tilt_limited: 
     an attitude that went through :func:`gate_attitude` (``tilt_limited``: it was tilted back)."""
     if not _all_finite(rates, thrust_norm):
         raise NonFiniteSetpoint(f"non-finite setpoint: rates={rates}, thrust={thrust_norm}")
-    r = np.clip(np.asarray(rates, dtype=float), -limits.rate_max_rad_s, limits.rate_max_rad_s)
+    rmax = limits.rate_max_rad_s
+    r = np.array([min(max(float(c), -rmax), rmax) for c in rates]) if type(rates) is tuple else \
+        np.clip(np.asarray(rates, dtype=float), -rmax, rmax)
     thr = float(thrust_norm)
     clipped = min(max(thr, limits.thrust_min_norm), limits.thrust_max_norm)
     return Setpoint(quat.IDENTITY.copy(), clipped, r, bool(tilt_limited), clipped != thr)

@@ -52,13 +52,29 @@ class StepInfo:
 
     reference: Reference | None = None
     command: object | None = None            # companion.core.position_loop.PositionCommand
-    q_d: np.ndarray | None = None
     q_target: tuple | np.ndarray = (math.nan,) * 4
     thrust_norm_raw: float = math.nan
 
     @property
+    def q_d(self) -> np.ndarray | None:
+        """The outer loop's wanted attitude (an array made when read: the step makes none)."""
+        return self.command.q_d if self.command is not None else None
+
+    @property
     def t(self) -> float:
         return self.reference.t if self.reference is not None else math.nan
+
+
+def _finite(*arrays) -> bool:
+    """Every component of these 1-D arrays (or sequences) is finite (floats, no temporaries)."""
+    try:
+        for a in arrays:
+            for c in (a.tolist() if type(a) is np.ndarray else a):
+                if not math.isfinite(c):
+                    return False
+    except TypeError:                 # not a flat sequence of numbers: the full check says why
+        return False
+    return True
 
 
 class ControlStep:
@@ -91,9 +107,11 @@ class ControlStep:
         """The setpoint for ``ref`` from the telemetry in ``snap`` (``p``, ``v``, ``q``, ``omega``),
         and its :class:`StepInfo`. Raises :class:`~companion.service.setpoint.UnsafeSetpoint`
         (a :class:`~companion.core.errors.NonFiniteError` for NaN/inf) for what must not be sent."""
-        bad = check_finite(position=snap.p, velocity=snap.v, attitude=snap.q, angular_velocity=snap.omega)
-        if bad is not None:
-            raise sp.NonFiniteSetpoint(bad.detail)
+        if not _finite(snap.p, snap.v, snap.q, snap.omega):
+            bad = check_finite(position=snap.p, velocity=snap.v, attitude=snap.q,
+                               angular_velocity=snap.omega)
+            if bad is not None:
+                raise sp.NonFiniteSetpoint(bad.detail)
         if self.setpoints == "position":
             setp = sp.make_position_target(ref.p, ref.v, ref.a, ref.yaw)
             return setp, StepInfo(reference=ref, q_target=setp.q)
@@ -109,12 +127,12 @@ class ControlStep:
         if self.rates:
             # the rates steer to the wanted attitude after the same hard tilt gate as the
             # attitude form, so that this path cannot command past the limit either
-            q_gate, tilted = sp.gate_attitude(cmd.q_d, lim)
-            rates = self.attitude_loop.update_rates(q_gate, quat.qnormalize(snap.q), dt_s)
+            q_gate, tilted = sp.gate_attitude_f(cmd.q_d_f, lim)
+            rates = self.attitude_loop.update_rates(q_gate, sp.unit4(snap.q), dt_s)
             setp = sp.make_rate_setpoint(rates, thrust_norm, lim, tilt_limited=tilted)
             q_target = q_gate
         else:
-            setp = sp.make_attitude_setpoint(cmd.q_d, thrust_norm, lim)
+            setp = sp.make_attitude_setpoint(cmd.q_d_f, thrust_norm, lim)
             q_target = setp.q
-        return setp, StepInfo(reference=ref, command=cmd, q_d=cmd.q_d, q_target=q_target,
+        return setp, StepInfo(reference=ref, command=cmd, q_target=q_target,
                               thrust_norm_raw=thrust_norm)
