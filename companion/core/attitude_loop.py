@@ -219,6 +219,10 @@ class AttitudeLoop:
 
         ``dt_s`` is checked for the caller's sake; the P law itself has no memory.
         """
+        return np.array(self.update_rates_f(q_d, q, dt_s, omega_ff))
+
+    def update_rates_f(self, q_d, q, dt_s: float, omega_ff=None) -> tuple[float, float, float]:
+        """:meth:`update_rates` as a tuple of 3 floats (no array: the flight's path)."""
         qd = _floats("q_d", q_d, 4)
         qa = _floats("q", q, 4)
         if not (math.isfinite(dt_s) and dt_s > 0.0):
@@ -236,4 +240,4 @@ class AttitudeLoop:
             out.append(r)
         self._error = tuple(e)
         self.saturated = sat
-        return np.array(out)
+        return tuple(out)

@@ -126,17 +126,22 @@ class _Base:
         raise NotImplementedError
 
     def sample(self, t_s: float) -> TrajectoryPoint:
+        pos, vel, acc, yaw, yaw_rate = self.sample_f(t_s)
+        return TrajectoryPoint(np.array(pos), np.array(vel), np.array(acc), yaw, yaw_rate)
+
+    def sample_f(self, t_s: float) -> tuple[tuple, tuple, tuple, float, float]:
+        """:meth:`sample` as plain floats: (p, v, a) 3-tuples, yaw, yaw_rate (no arrays)."""
         t = float(t_s)
         if not math.isfinite(t):
             raise ValueError(f"sample: t_s must be finite, got {t_s!r}")
         tau, td, tdd = ramped_time(t, self.ramp_s)
         p, dp, ddp = self._local(tau)
         sg = self._sign
-        pos = np.array([sg[i] * p[i] + 0.0 for i in range(3)])   # + 0.0: no -0.0
-        vel = np.array([sg[i] * dp[i] * td + 0.0 for i in range(3)])
-        acc = np.array([sg[i] * (ddp[i] * td * td + dp[i] * tdd) + 0.0 for i in range(3)])
+        pos = tuple(sg[i] * p[i] + 0.0 for i in range(3))   # + 0.0: no -0.0
+        vel = tuple(sg[i] * dp[i] * td + 0.0 for i in range(3))
+        acc = tuple(sg[i] * (ddp[i] * td * td + dp[i] * tdd) + 0.0 for i in range(3))
         yaw, yaw_rate = self._yaw(sg[0] * dp[0], sg[1] * dp[1], sg[0] * ddp[0], sg[1] * ddp[1], td)
-        return TrajectoryPoint(pos, vel, acc, yaw, yaw_rate)
+        return pos, vel, acc, yaw, yaw_rate
 
     def _yaw(self, tn: float, te: float, dtn: float, dte: float, td: float) -> tuple[float, float]:
         """Heading from the path's tangent (tn, te) = dp/dtau (NED north, east) and its derivative

@@ -20,7 +20,7 @@ from companion.service.machine import Event, State
 from companion.service.step import Reference
 from companion.service.transition import QuinticTransition
 
-_ZERO = np.zeros(3)
+_ZERO = (0.0, 0.0, 0.0)
 
 
 class FlightReference:
@@ -44,6 +44,20 @@ class FlightReference:
         if self.origin == "home":
             p = p + self.home
         return p, np.asarray(pt.v, dtype=float), np.asarray(pt.a, dtype=float), float(pt.yaw)
+
+    def sample_f(self, t_s: float):
+        """:meth:`sample` as 3-tuples of floats (the flight's path: no arrays per step)."""
+        fast = getattr(self.trajectory, "sample_f", None)
+        if fast is not None:
+            p, v, a, yaw, _ = fast(t_s)
+        else:
+            pt = self.trajectory.sample(t_s)
+            p, v, a = (tuple(np.asarray(x, dtype=float).tolist()) for x in (pt.p, pt.v, pt.a))
+            yaw = pt.yaw
+        if self.origin == "home":
+            h0, h1, h2 = self.home.tolist()
+            p = (p[0] + h0, p[1] + h1, p[2] + h2)
+        return p, v, a, float(yaw)
 
     def hold(self, p, yaw: float) -> None:
         self.hold_p = np.array(p, dtype=float)
@@ -71,11 +85,11 @@ class FlightReference:
         """The reference of ``state`` at grid step ``k`` (after :meth:`due`'s event was fired)."""
         if state is State.TRANSITION:
             t = (k - self.phase_start_k) * self.step_s
-            pt = self.transition.sample(t)
-            return Reference(pt.p, pt.v, pt.a, pt.yaw, t - self.transition.duration_s)
+            p, v, a, yaw = self.transition.sample_f(t)
+            return Reference(p, v, a, yaw, t - self.transition.duration_s)
         if state is State.TRACKING:
             t = self.traj_time(k)
-            p, v, a, yaw = self.sample(t)
+            p, v, a, yaw = self.sample_f(t)
             return Reference(p, v, a, yaw, t)
         if state is State.END_HOLD:
             return Reference(self.hold_p, _ZERO, _ZERO, self.hold_yaw, self.traj_time(k))

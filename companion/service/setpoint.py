@@ -51,7 +51,7 @@ class Limits:
 class Setpoint:
     q: np.ndarray            # (4,) unit, w >= 0
     thrust_norm: float
-    body_rates: np.ndarray | None   # (3,) rad/s in rate mode, None in attitude mode
+    body_rates: tuple | None   # 3 floats, rad/s, in rate mode; None in attitude mode
     tilt_limited: bool
     thrust_limited: bool
 
@@ -195,8 +195,8 @@ def make_rate_setpoint(rates, thrust_norm: float, limits: Limits, tilt_limited: 
     if not _all_finite(rates, thrust_norm):
         raise NonFiniteSetpoint(f"non-finite setpoint: rates={rates}, thrust={thrust_norm}")
     rmax = limits.rate_max_rad_s
-    r = np.array([min(max(float(c), -rmax), rmax) for c in rates]) if type(rates) is tuple else \
-        np.clip(np.asarray(rates, dtype=float), -rmax, rmax)
+    vals = rates.tolist() if type(rates) is np.ndarray else rates
+    r = tuple(min(max(float(c), -rmax), rmax) for c in vals)
     thr = float(thrust_norm)
     clipped = min(max(thr, limits.thrust_min_norm), limits.thrust_max_norm)
     return Setpoint(quat.IDENTITY.copy(), clipped, r, bool(tilt_limited), clipped != thr)

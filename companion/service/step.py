@@ -25,19 +25,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.core import quaternion as quat
 from companion.service import setpoint as sp
 from companion.service.failsafe import check_finite
 
 
 @dataclass(frozen=True)
 class Reference:
-    """The phase's reference: NED position, velocity, acceleration and yaw, and its time ``t``
-    (trajectory time while tracking, negative during the transition, nan while holding)."""
+    """The phase's reference: NED position, velocity, acceleration (3 floats each: tuples on the
+    flight's path, or arrays) and yaw, and its time ``t`` (trajectory time while tracking,
+    negative during the transition, nan while holding)."""
 
-    p: np.ndarray
-    v: np.ndarray
-    a: np.ndarray
+    p: tuple | np.ndarray
+    v: tuple | np.ndarray
+    a: tuple | np.ndarray
     yaw: float
     t: float
 
@@ -128,7 +128,7 @@ class ControlStep:
             # the rates steer to the wanted attitude after the same hard tilt gate as the
             # attitude form, so that this path cannot command past the limit either
             q_gate, tilted = sp.gate_attitude_f(cmd.q_d_f, lim)
-            rates = self.attitude_loop.update_rates(q_gate, sp.unit4(snap.q), dt_s)
+            rates = self.attitude_loop.update_rates_f(q_gate, sp.unit4(snap.q), dt_s)
             setp = sp.make_rate_setpoint(rates, thrust_norm, lim, tilt_limited=tilted)
             q_target = q_gate
         else:

@@ -58,6 +58,21 @@ class QuinticTransition:
         t_dv = 2.0 * dv / a_max
         return max(min_s, t_v, t_a, t_dv)
 
+    def sample_f(self, t_s: float) -> tuple[tuple, tuple, tuple, float]:
+        """:meth:`sample`'s p, v, a (3-tuples of floats) and yaw, without arrays (the flight's
+        path): the same operations per axis, so the same numbers."""
+        s = min(max(float(t_s), 0.0), self.duration_s)
+        cs = self.__dict__.get("_c_f")
+        if cs is None:
+            cs = self._c_f = tuple(zip(*self._c.tolist()))       # per axis: (c0, ..., c5)
+        p, v, a = [], [], []
+        for c0, c1, c2, c3, c4, c5 in cs:
+            p.append(c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5)))))
+            v.append(c1 + s * (2 * c2 + s * (3 * c3 + s * (4 * c4 + s * 5 * c5))))
+            a.append(2 * c2 + s * (6 * c3 + s * (12 * c4 + s * 20 * c5)))
+        u = s / self.duration_s
+        return tuple(p), tuple(v), tuple(a), _wrap(self.yaw0 + self.dyaw * (3 * u * u - 2 * u ** 3))
+
     def sample(self, t_s: float) -> TransitionPoint:
         s = min(max(float(t_s), 0.0), self.duration_s)
         c = self._c
