@@ -12,6 +12,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
+import numpy as np
+
 from companion.service.step import StepInfo
 
 AX = ("x", "y", "z")
@@ -46,6 +48,12 @@ def _per_axis(fmt: str, get) -> Column:
     return Column(tuple(fmt.format(a) for a in AX), get)
 
 
+def _floats(x):
+    """A 3- or 4-vector as plain floats (an array's ``tolist``: faster to extend a row with, and
+    the same numbers in the CSV)."""
+    return x.tolist() if type(x) is np.ndarray else x
+
+
 def _age(now_s: float, rx_s: float | None) -> float:
     return now_s - rx_s if rx_s is not None else math.nan
 
@@ -53,7 +61,7 @@ def _age(now_s: float, rx_s: float | None) -> float:
 def _ref(name: str):
     def get(r: Row):
         ref = r.info.reference
-        return getattr(ref, name) if ref is not None else NAN3
+        return _floats(getattr(ref, name)) if ref is not None else NAN3
     return get
 
 
@@ -78,7 +86,7 @@ def _term(name: str):
     return get
 
 
-def columns(term_names: tuple[str, ...]) -> list[Column]:
+def columns(term_names: tuple[str, ...]) -> "ColumnList":
     """The flight log's columns. ``t_s``: trajectory time while tracking (nan otherwise, so that
     ``companion report`` and the metrics see the tracking part only); ``t_phase_s``: time in the
     phase's own reference (negative during the transition); ``t_loop_s``: control-grid time since
@@ -92,11 +100,11 @@ def columns(term_names: tuple[str, ...]) -> list[Column]:
         _per_axis("v_ref_{}_m_s", _ref("v")),
         _per_axis("a_ref_{}_m_s2", _ref("a")),
         Column(("yaw_ref_rad",), lambda r: (r.info.reference.yaw if r.info.reference else math.nan,)),
-        _per_axis("p_{}_m", lambda r: r.snap.p),
-        _per_axis("v_{}_m_s", lambda r: r.snap.v),
-        Column(tuple(f"q_{c}" for c in QX), lambda r: r.snap.q),
-        _per_axis("omega_{}_rad_s", lambda r: r.snap.omega),
-        Column(tuple(f"q_d_{c}" for c in QX), lambda r: r.info.q_target),
+        _per_axis("p_{}_m", lambda r: _floats(r.snap.p)),
+        _per_axis("v_{}_m_s", lambda r: _floats(r.snap.v)),
+        Column(tuple(f"q_{c}" for c in QX), lambda r: _floats(r.snap.q)),
+        _per_axis("omega_{}_rad_s", lambda r: _floats(r.snap.omega)),
+        Column(tuple(f"q_d_{c}" for c in QX), lambda r: _floats(r.info.q_target)),
         Column(("thrust_norm",), lambda r: (r.setp.thrust_norm,)),
         Column(("thrust_n",), lambda r: (_cmd(r, "thrust_n", math.nan),)),
         _per_axis("rate_cmd_{}_rad_s", lambda r: r.setp.body_rates if r.setp.body_rates is not None else NAN3),
@@ -116,7 +124,15 @@ def columns(term_names: tuple[str, ...]) -> list[Column]:
         Column(("thrust_limited",), lambda r: (int(r.setp.thrust_limited),)),
         Column(("saturated",), lambda r: (int(bool(_cmd(r, "saturated", False))),)),
     ]
-    return cols
+    return ColumnList(cols)
+
+
+class ColumnList(list):
+    """The columns, with how many values a row of them has (counted once)."""
+
+    def __init__(self, cols):
+        super().__init__(cols)
+        self.n_values = sum(len(c.names) for c in cols)
 
 
 def header(cols: list[Column]) -> list[str]:
@@ -127,7 +143,8 @@ def row_values(cols: list[Column], r: Row) -> list:
     out: list = []
     for c in cols:
         out.extend(c.get(r))
-    if len(out) != sum(len(c.names) for c in cols):    # which column is wrong: the slow way
+    n = cols.n_values if type(cols) is ColumnList else sum(len(c.names) for c in cols)
+    if len(out) != n:                       # which column is wrong: the slow way
         for c in cols:
             vals = c.get(r)
             if len(vals) != len(c.names):
