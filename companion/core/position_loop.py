@@ -206,7 +206,9 @@ def _vec3(name: str, x) -> np.ndarray:
 def _floats3(name: str, x) -> tuple[float, float, float]:
     vals = x.tolist() if type(x) is np.ndarray else x
     try:
-        c0, c1, c2 = (float(c) for c in vals)
+        c0, c1, c2 = vals
+        if not (type(c0) is float and type(c1) is float and type(c2) is float):
+            c0, c1, c2 = float(c0), float(c1), float(c2)
     except (TypeError, ValueError):
         raise ValueError(f"{name} must have 3 components, got {x!r}") from None
     if not (math.isfinite(c0) and math.isfinite(c1) and math.isfinite(c2)):
