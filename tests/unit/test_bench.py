@@ -9,6 +9,8 @@ import pytest
 
 from companion import bench, cli
 from companion.core.position_loop import PositionCommand
+from companion.service import recorder as rec
+from companion.service import setpoint as sp
 
 
 def test_time_calls_calls_the_callable_and_orders_its_statistics():
@@ -42,11 +44,31 @@ def test_the_step_callable_runs_the_position_loop_over_a_whole_flight_and_again(
     assert [c.q_d_f for c in again] == [c.q_d_f for c in first]
 
 
+def test_the_flight_step_callable_runs_every_phase_of_a_flight_and_again():
+    # GIVEN the whole flight step of the default controller replaying a 1 s simulated flight
+    fn, info = bench.flight_step_callable("z410-fopid-splane", "companion", flight_s=1.0)
+    n = info["replayed_steps"]
+    assert info["inner_loop"] == "companion" and info["rate_hz"] == 100.0
+    # WHEN called past the end of the flight
+    first = [fn() for _ in range(n)]
+    again = [fn() for _ in range(n)]
+    # THEN each call gives the SET_ATTITUDE_TARGET fields and a full log row, the phases of a
+    # flight in order (hold, transition, tracking, end hold), and after the reset the same again
+    cols = rec.header(rec.columns(("p", "i", "d", "s")))
+    phases = [row[cols.index("phase")] for _, row in first]
+    assert [p for k, p in enumerate(phases) if k == 0 or p != phases[k - 1]] == [1, 3, 4, 5]
+    assert all(f["type_mask"] == sp.TYPE_MASK_RATES and len(row) == len(cols) for f, row in first)
+    assert again == first
+
+
 def test_bench_step_json_names_each_controller_operator_and_the_machine(capsys):
     # WHEN `companion bench step --controller z410-pid --quick --json`
     assert cli.main(["bench", "step", "--controller", "z410-pid", "--quick", "--json"]) == 0
     r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     # THEN one position-loop step per controller asked for, each operator against its size
+    assert [(s["controller"], s["inner_loop"]) for s in r["flight_step"]] == \
+        [("z410-pid", "autopilot"), ("z410-pid", "companion")]
+    assert all(s["n"] == 2000 and s["median_us"] <= s["p99_us"] <= s["max_us"] for s in r["flight_step"])
     assert [s["controller"] for s in r["position_step"]] == ["z410-pid"]
     s = r["position_step"][0]
     assert s["vehicle"] == "z410" and s["n"] == 2000 and s["median_us"] <= s["p99_us"] <= s["max_us"]
