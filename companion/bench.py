@@ -434,7 +434,7 @@ def format_step(r: dict) -> str:
 # companion bench: the summary object
 # ------------------------------------------------------------------------------------------------
 
-#: why a key of the summary is null (until the flight's control step is a unit of its own)
+#: why a key of the summary is null
 NOT_MEASURED = {
     "loop_jitter_ms.p99_250hz": "bench fly flies the configured 100 Hz only",
     "latency_ms.p99": "telemetry-to-setpoint latency needs the flight step's own timestamps; "
