@@ -9,6 +9,7 @@ must give the same numbers: same setpoints, same gates, same log.
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -42,3 +43,42 @@ def test_the_fast_flight_step_gives_the_array_implementations_setpoints_and_log_
     # and the flight went through every phase that streams
     phases = set(rows[:, 3].astype(int).tolist())
     assert {1, 3, 4, 5} <= phases
+
+
+def _gate_with_arrays(q_d, tilt_max_rad):
+    """The setpoint gate as it was written on numpy arrays (35f73f6): normalise, canonical, then
+    the smallest rotation that brings the thrust axis back to the tilt limit."""
+    from companion.core import quaternion as quat
+
+    q = quat.qcanonical(quat.qnormalize(q_d))
+    z_b = quat.to_rotation_matrix(q)[:, 2]
+    tilt = math.acos(float(np.clip(z_b[2], -1.0, 1.0)))
+    if tilt <= tilt_max_rad + 1e-12:
+        return q, False
+    axis = np.cross(z_b, np.array([0.0, 0.0, 1.0]))
+    n = float(np.linalg.norm(axis))
+    if n < 1e-9:
+        axis, n = quat.to_rotation_matrix(q)[:, 0], 1.0
+    corr = quat.from_axis_angle(axis / n, tilt - tilt_max_rad)
+    return quat.qcanonical(quat.qnormalize(quat.qmul(corr, q))), True
+
+
+def test_the_float_setpoint_gate_is_the_array_gate_on_tilted_and_upright_attitudes():
+    # GIVEN attitudes of every tilt (most past the 35 deg limit, some upside down), unnormalised
+    from companion.service import setpoint as sp
+
+    rng = np.random.default_rng(10)
+    qs = rng.normal(size=(2000, 4)) * rng.uniform(0.2, 3.0, size=(2000, 1))
+    qs[:5] = [[1e-3, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0],
+              [-1.0, 0.0, 0.0, 0.0], [0.5, -0.5, 0.5, -0.5]]
+    limits = sp.Limits(math.radians(35.0), 0.08, 0.9)
+    tilted = 0
+    for q in qs:
+        # WHEN gated on floats (the flight's path) and on arrays
+        got, got_tilted = sp.gate_attitude_f(tuple(q.tolist()), limits)
+        want, want_tilted = _gate_with_arrays(q, limits.tilt_max_rad)
+        # THEN the same attitude, to 1e-12, and the same verdict
+        assert got_tilted == want_tilted
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+        tilted += got_tilted
+    assert tilted > 1000
