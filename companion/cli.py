@@ -369,7 +369,7 @@ def cmd_bench(args, argv) -> int:
     from companion import bench
 
     if args.what == "faults":        # the fault matrix (minutes, real time): its own table
-        return importlib.import_module("companion.service.bench_faults").run(args)
+        return importlib.import_module("companion.bench_faults").run(args)
     if args.what is None:               # companion bench [--quick]: the summary object
         r = bench.bench_summary(quick=args.quick, controller=args.controller)
         print(json.dumps(jsonable(r)) if args.json else bench.format_summary(r))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from companion import report
-from companion.service import bench_faults
+from companion import bench_faults
 from tests.grid import assert_tracking_rows_cover_the_grid, grid_index
 from tests.hil.test_fly_support import finite, truth_setpoints
 

@@ -47,7 +47,7 @@ import yaml
 
 from companion import report
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+REPO_ROOT = Path(__file__).resolve().parents[1]
 SETTINGS = REPO_ROOT / "configs" / "companion.yaml"
 
 EXIT_OK, EXIT_FAILSAFE, EXIT_PILOT = 0, 3, 4
