@@ -23,7 +23,7 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Mapping
 
 SWEEP_KEYS = ("notes", "vehicles", "distribution")
 DIST_KEYS = ("base", "n", "seed", "spread")
