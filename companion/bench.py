@@ -26,7 +26,6 @@ import json
 import math
 import os
 import platform
-import resource
 import statistics
 import subprocess
 import sys
@@ -435,11 +434,10 @@ def format_step(r: dict) -> str:
 # ------------------------------------------------------------------------------------------------
 
 #: why a key of the summary is null
-NOT_MEASURED = {
-    "loop_jitter_ms.p99_250hz": "bench fly flies the configured 100 Hz only",
-    "latency_ms.p99": "telemetry-to-setpoint latency needs the flight step's own timestamps; "
-                      "bench fly measures the send only (reported as send_latency_ms)",
-}
+NOT_MEASURED: dict = {}
+
+FLY_KEYS = ("loop_jitter_ms.p99_100hz", "loop_jitter_ms.p99_250hz", "latency_ms.p99", "rss_mb",
+            "send_latency_ms")
 
 
 def _fly_summary(repeat: int) -> tuple[dict | None, str | None]:
@@ -469,10 +467,12 @@ def bench_summary(quick: bool = False, controller: str | None = None) -> dict:
     """``companion bench [--quick] --json``: the issue's keys, measured here or null with the reason.
 
     ``control_step_us``: the whole flight control step (:func:`flight_step_callable`) for the
-    flight's default controller, ``position_step_us`` its ``PositionLoop.update`` alone; ``sim_x_realtime``: the paper scenario; ``plant_x_realtime``:
-    the plant in lockstep; ``loop_jitter_ms.p99_100hz`` (the loop's lateness, p99), ``rss_mb``
-    (peak resident memory of this process, which flies in-process) and ``send_latency_ms`` from
-    ``bench fly``, which ``--quick`` leaves out (under a minute).
+    flight's default controller, ``position_step_us`` its ``PositionLoop.update`` alone;
+    ``sim_x_realtime``: the paper scenario; ``plant_x_realtime``: the plant in lockstep; from
+    ``bench fly``'s timing flights (``companion fly`` as its own process at 100 and 250 Hz):
+    ``loop_jitter_ms.p99_100hz`` / ``.p99_250hz`` (period jitter), ``latency_ms`` (telemetry to
+    setpoint, at 100 Hz), ``rss_mb`` (its peak resident memory) and ``cpu_share``, and
+    ``send_latency_ms`` from its loaded flight; ``--quick`` leaves the flights out (under a minute).
     """
     why = dict(NOT_MEASURED)
     name = controller or default_flight_controller() or "fopid-splane"
@@ -487,32 +487,49 @@ def bench_summary(quick: bool = False, controller: str | None = None) -> dict:
     except (RuntimeError, OSError, subprocess.SubprocessError) as e:
         plant_x = None
         why["plant_x_realtime"] = f"the plant's bench failed: {e}"
-    jitter_100 = rss = send = None
+    jitter = {"p99_100hz": None, "p99_250hz": None}
+    latency = {"p50": None, "p99": None, "max": None}
+    rss = send = cpu = None
     if quick:
-        for k in ("loop_jitter_ms.p99_100hz", "rss_mb", "send_latency_ms"):
-            why[k] = "needs real-time flights (bench fly, about two minutes): left out by --quick"
+        for k in FLY_KEYS:
+            why[k] = "needs real-time flights (bench fly, about four minutes): left out by --quick"
     else:
         fly, fail = _fly_summary(1)
         if fly is None:
-            for k in ("loop_jitter_ms.p99_100hz", "rss_mb", "send_latency_ms"):
+            for k in FLY_KEYS:
                 why[k] = f"bench fly: {fail}"
         else:
             lat = fly.get("latency") or {}
-            jitter_100 = (lat.get("late_ms") or {}).get("p99")
             send = {k: (lat.get("all") or {}).get(f"{k}_ms") for k in ("median", "p99", "max")}
-            rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # kB on Linux
-            why["rss_mb"] = "peak RSS of this process, which flew companion fly in-process " \
-                            "(the plant is a child process, not counted)"
+            by_rate = {t["rate_hz"]: t for t in fly.get("timing") or [] if "error" not in t}
+            for rate, key in ((100.0, "p99_100hz"), (250.0, "p99_250hz")):
+                t = by_rate.get(rate)
+                jitter[key] = ((t or {}).get("period_jitter_ms") or {}).get("p99")
+                if jitter[key] is None:
+                    why[f"loop_jitter_ms.{key}"] = f"the {rate:g} Hz timing flight gave no figure"
+            t100 = by_rate.get(100.0) or {}
+            tel = (t100.get("telemetry_to_setpoint_ms") or {}).get("all") or {}
+            latency = {k: tel.get(k) for k in ("p50", "p99", "max")}
+            if latency["p99"] is None:
+                why["latency_ms.p99"] = "the 100 Hz timing flight gave no figure"
+            proc = t100.get("process") or {}
+            rss, cpu = proc.get("rss_peak_mb"), proc.get("cpu_share")
+            if rss is None:
+                why["rss_mb"] = "the 100 Hz timing flight gave no figure"
     return {
         "bench": "summary", "quick": quick,
         "control_step_us": {"median": step["median_us"], "p99": step["p99_us"],
                             "max": step["max_us"], "what": "the whole flight control step", **info},
         "position_step_us": {"median": pos["median_us"], "p99": pos["p99_us"], "max": pos["max_us"],
                              "what": "PositionLoop.update", **pinfo},
-        "loop_jitter_ms": {"p99_100hz": jitter_100, "p99_250hz": None},
-        "latency_ms": {"p99": None},
+        "loop_jitter_ms": {**jitter, "what": "|period - step| between consecutive ticks of "
+                                             "companion fly (spiral, bundled plant), p99"},
+        "latency_ms": {**latency, "what": "telemetry message's arrival to the send of the first "
+                                          "setpoint computed from it, per message, 100 Hz"},
         "send_latency_ms": send,
         "rss_mb": rss,
+        "cpu_share": cpu,
+        "load_average": list(os.getloadavg()),
         "sim_x_realtime": sim["realtime_factor"],
         "plant_x_realtime": plant_x,
         "why": why,

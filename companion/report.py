@@ -107,6 +107,20 @@ class CsvLog:
         self._file.flush()
         self.rows += 1
 
+    def write_rows(self, rows) -> None:
+        """Several rows (sequences in column order), then one flush: the same text as
+        :meth:`write_row` for each (``csv`` writes a float as its ``repr``, as ``_format`` does)."""
+        n = len(self.columns)
+        out = []
+        for values in rows:
+            row = [float(v) for v in values]
+            if len(row) != n:
+                raise ValueError(f"a row has {n} values, got {len(row)}")
+            out.append(row)
+        self._writer.writerows(out)
+        self._file.flush()
+        self.rows += len(out)
+
     def close(self) -> None:
         if not self._file.closed:
             self._file.close()

@@ -10,6 +10,18 @@
    load, and the same send queued on the loaded executor (as ``mavsdk.asyncio`` would queue it) is
    timed for contrast.
 3. The loop: steps, missed steps, lateness.
+4. Timing (:func:`timing_flights`): ``companion fly`` itself, a process of its own, flies the
+   spiral at 100 Hz and at 250 Hz (``--rate-hz``); its summary (``loop``, ``process``) gives the
+   loop's period jitter (``|t_k - t_(k-1) - step|`` between consecutive ticks) and wake lateness,
+   the telemetry-to-setpoint latency per message (from its arrival stamp, taken on MAVSDK's
+   callback thread on the service's clock, to the send of the first setpoint computed from it
+   returning; p50 / p99 / max), how much of that is the tick itself (wake to send), its CPU share
+   (all its threads, CPU time over wall time) and its peak resident memory. The service records
+   these as plain floats into fixed histograms (:class:`companion.service.model.Histogram`), one
+   add per tick and per message: nothing that changes what is flown.
+5. The MAVSDK calls on the loop's path: during the companion's loaded flight, every call on the
+   link's MAVSDK objects (and every ``MavlinkMessage`` built) made inside a control tick is
+   counted and timed (:func:`watch_mavsdk_calls`).
 
 Real time (MAVSDK's timeouts are wall-clock): each spiral flight takes about a minute.
 """
@@ -17,12 +29,15 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import platform
 import statistics
+import subprocess
 import sys
-from pathlib import Path
 import tempfile
+import threading
+from pathlib import Path
 
 import numpy as np
 
@@ -75,6 +90,105 @@ def _latency_stats(flight_dir: str, t_window=None) -> dict:
     return out
 
 
+RATES_HZ = (100.0, 250.0)
+
+
+def timing_flight(rate_hz: float, root: str, duration_s: float | None = None,
+                  timeout_s: float = 600.0) -> dict:
+    """``companion fly --trajectory spiral --rate-hz R --json`` as its own process (the bundled
+    plant): its loop timing, telemetry-to-setpoint latency, CPU share and peak memory."""
+    log_dir = Path(root) / f"timing-{rate_hz:g}hz"
+    cmd = [sys.executable, "-m", "companion", "fly", "--trajectory", "spiral", "--rate-hz",
+           f"{rate_hz:g}", "--json", "--log-dir", str(log_dir)]
+    if duration_s:
+        cmd += ["--duration", f"{duration_s:g}"]
+    repo = Path(__file__).resolve().parents[2]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, cwd=repo)
+    lines = proc.stdout.strip().splitlines()
+    try:
+        s = json.loads(lines[-1])
+    except (IndexError, json.JSONDecodeError):
+        return {"rate_hz": rate_hz, "exit_code": proc.returncode,
+                "error": f"no summary: {proc.stderr.strip()[-300:]}"}
+    loop = s.get("loop") or {}
+    return {"rate_hz": rate_hz, "exit_code": s["exit_code"], "reason": s["reason"],
+            "completed": s["completed"], "log_dir": s["log_dir"], "steps": loop.get("steps"),
+            "missed_steps": loop.get("missed_steps"),
+            "period_jitter_ms": loop.get("period_jitter_ms"), "late_ms": loop.get("late_ms"),
+            "telemetry_to_setpoint_ms": loop.get("telemetry_to_setpoint_ms"),
+            "process": s.get("process")}
+
+
+def timing_flights(root: str, duration_s: float | None = None, say=lambda t: None) -> list[dict]:
+    out = []
+    for rate in RATES_HZ:
+        say(f"timing flight at {rate:g} Hz (companion fly, its own process)")
+        out.append(timing_flight(rate, root, duration_s))
+    return out
+
+
+def watch_mavsdk_calls(svc, link) -> tuple[dict, "asyncio.Task"]:
+    """Count and time, per name, every call on the link's MAVSDK objects (MavlinkDirect, Action,
+    Param) and every ``MavlinkMessage`` built while the service is inside a control tick
+    (``_step``). Returns the table (filled as the flight goes) and the task that installs the
+    watch once the link is connected. Only for ``bench fly``: it adds a wrapper call per call."""
+    from companion.service import mavsdk_adapter as ad
+    from companion.service.clock import perf_s
+
+    calls: dict = {}
+    inside = [None]                 # the loop thread's id while it runs a tick
+
+    def note(name, dt):
+        c = calls.setdefault(name, {"n": 0, "total_ms": 0.0, "max_ms": 0.0})
+        c["n"] += 1
+        c["total_ms"] += 1e3 * dt
+        c["max_ms"] = max(c["max_ms"], 1e3 * dt)
+
+    def timed(name, fn):
+        def call(*a, **k):
+            if inside[0] != threading.get_ident():
+                return fn(*a, **k)
+            t0 = perf_s()
+            try:
+                return fn(*a, **k)
+            finally:
+                note(name, perf_s() - t0)
+        return call
+
+    class Watched:
+        def __init__(self, name, target):
+            self._name, self._target = name, target
+
+        def __getattr__(self, attr):
+            v = getattr(self._target, attr)
+            return timed(f"{self._name}.{attr}", v) if callable(v) else v
+
+    step = svc._step
+
+    def tick(now_s, late_s):
+        inside[0] = threading.get_ident()
+        try:
+            step(now_s, late_s)
+        finally:
+            inside[0] = None
+
+    svc._step = tick
+    real_message = ad.MavlinkMessage
+
+    async def install():
+        try:
+            while link._direct is None:
+                await asyncio.sleep(0.01)
+            for attr, name in (("_direct", "MavlinkDirect"), ("_action", "Action"), ("_param", "Param")):
+                setattr(link, attr, Watched(name, getattr(link, attr)))
+            ad.MavlinkMessage = timed("MavlinkMessage", real_message)
+            await asyncio.Event().wait()             # until the flight ends (cancelled)
+        finally:
+            ad.MavlinkMessage = real_message
+
+    return calls, install
+
+
 def run(args) -> int:
     """Entry point for ``companion bench fly``; returns the exit status."""
     from companion.service import cli_fly
@@ -89,7 +203,21 @@ def run(args) -> int:
 
     load_info: dict = {}
 
+    mavsdk_calls: dict = {}
+
     async def load(svc, link):
+        calls, install = watch_mavsdk_calls(svc, link)
+        mavsdk_calls["calls"] = calls
+        watch = asyncio.create_task(install())
+        try:
+            await _load(svc, link)
+            await asyncio.Event().wait()
+        finally:
+            watch.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await watch
+
+    async def _load(svc, link):
         # once tracking runs for 5 s: fill the stand-in default executor with slow requests
         while svc.phase.name != "TRACKING" or svc._traj_time() < 5.0:
             await asyncio.sleep(0.05)
@@ -118,6 +246,7 @@ def run(args) -> int:
             if hook is not None:
                 window = (load_info.get("t_start_s", 0.0), load_info.get("t_end_s", 1e9))
                 latency = _latency_stats(s["log_dir"], window)
+    timing = timing_flights(root, duration, say)
     comp = statistics.median(r["iae"]["total"] for r in results["attitude"])
     base = statistics.median(r["iae"]["total"] for r in results["position"])
     out = {
@@ -130,7 +259,9 @@ def run(args) -> int:
         "load": {"slow_requests": busy_requests, "pending_when_measured": load_info.get("pending"),
                  "wrapper_send_ms": 1e3 * load_info["wrapper_send_s"]
                  if "wrapper_send_s" in load_info else None},
-        "loop": results["attitude"][0]["loop"], "machine": _machine(), "log_root": root,
+        "loop": results["attitude"][0]["loop"], "timing": timing,
+        "mavsdk_calls_in_tick": mavsdk_calls.get("calls"),
+        "machine": _machine(), "load_average": _loadavg(), "log_root": root,
     }
     if as_json:
         print(json.dumps(out, allow_nan=False))
@@ -149,5 +280,39 @@ def run(args) -> int:
                       f"{out['load']['wrapper_send_ms']:.1f} ms")
         lp = out["loop"]
         print(f"loop: {lp['steps']} steps, {lp['missed_steps']} missed, late max {lp['late_max_ms']:.2f} ms")
+        for name, c in sorted((out["mavsdk_calls_in_tick"] or {}).items()):
+            print(f"  MAVSDK call in the tick: {name}: {c['n']} calls, mean "
+                  f"{c['total_ms'] / max(c['n'], 1) * 1e3:.1f} us, max {c['max_ms']:.3f} ms")
+        print(format_timing(timing))
         print(f"machine: {out['machine']['cpu']} ({out['machine']['cores']} cores), logs {root}")
     return 0
+
+
+def _loadavg():
+    try:
+        return [float(x) for x in Path("/proc/loadavg").read_text().split()[:3]]
+    except (OSError, ValueError):
+        return None
+
+
+def format_timing(timing: list[dict]) -> str:
+    def f(d, key):
+        v = (d or {}).get(key)
+        return "null" if v is None else f"{v:.3f}"
+
+    lines = []
+    for t in timing:
+        if "error" in t:
+            lines.append(f"{t['rate_hz']:g} Hz: {t['error']}")
+            continue
+        j, lat, pr = t["period_jitter_ms"], (t["telemetry_to_setpoint_ms"] or {}), t["process"] or {}
+        a = lat.get("all")
+        lines.append(f"{t['rate_hz']:g} Hz (exit {t['exit_code']}, {t['steps']} ticks, "
+                     f"{t['missed_steps']} missed): period jitter p50 {f(j, 'p50')} / p99 "
+                     f"{f(j, 'p99')} / max {f(j, 'max')} ms; late p99 {f(t['late_ms'], 'p99')} ms")
+        lines.append(f"  telemetry to setpoint ({(a or {}).get('n')} messages): p50 {f(a, 'p50')} / "
+                     f"p99 {f(a, 'p99')} / max {f(a, 'max')} ms; of it the tick (wake to send) "
+                     f"p99 {f(lat.get('tick_to_send'), 'p99')} ms")
+        lines.append(f"  companion fly: CPU {100 * (pr.get('cpu_share') or 0):.1f} % of a core, "
+                     f"peak RSS {pr.get('rss_peak_mb')} MB")
+    return "\n".join(lines)

@@ -30,6 +30,8 @@ import numpy as np
 
 from companion import config
 from companion.config import ConfigError
+from companion.service.clock import perf_s
+from companion.service.model import process_usage, usage_now
 from companion.service.marker import ATTEMPT_MARKER_NAME, attempt_marker_path
 
 EXIT_CONFIG = 2
@@ -382,6 +384,7 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
                          "scenario's (plant_truth.csv, first row)"}
     result = None
     reason = ""
+    usage0, perf0 = usage_now(), perf_s()
     try:
         if stopper is not None and stopper.signame:
             raise _StoppedEarly(f"stopped by {stopper.signame} before the flight")
@@ -412,6 +415,7 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
             plant.stop(grace_s=0.3 if signalled else 1.0, kill_wait_s=0.5 if signalled else 2.0)
             say("bundled plant stopped")
         log.close(tlog_timeout_s=0.3 if signalled else 1.0)
+    process = process_usage(usage0, perf0)
     m = flight_metrics(log.csv.path) or _nulls()
     if result is None:
         code, failsafes, completed, hover, stats = EXIT_ERROR, [], False, None, {}
@@ -429,7 +433,7 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
                "hover_thrust_norm": hover, "loop": stats, "simulated": simulated,
                "connect": cfg.connect_url, "vehicle": setup.vehicle_name,
                "inner_loop": cfg.inner_loop, "setpoints": cfg.setpoints,
-               "wall_s": round(time.time() - started, 2)}
+               "wall_s": round(time.time() - started, 2), "process": process}
     log.write_json("summary.json", summary)
     return summary
 

@@ -14,6 +14,13 @@ A link (:mod:`companion.service.link`) stamps each message with ``clock.now()`` 
 with its recorded arrival time on the same virtual clock). A link that stamps on another thread
 (MAVSDK's callback threads) takes :func:`stamper`: the same clock, callable from any thread.
 
+The control loop sleeps to its deadlines with :meth:`LoopClock.sleep_until`. ``asyncio.sleep``
+wakes up to a millisecond late (the selector's timeout is rounded up to whole milliseconds); on
+Linux a real loop instead arms a ``timerfd`` at the absolute CLOCK_MONOTONIC deadline (the loop's
+own clock) and waits for it to be readable, which wakes the loop on the deadline to the kernel's
+timer slack (tens of microseconds), with no spinning. Elsewhere (or on a VirtualTimeLoop) it is
+``asyncio.sleep`` of the delay.
+
 Two real-time readings are not the clock and never steer anything: :func:`perf_s` measures how
 long computation took (``compute_s``, the send latency in the flight log and ``companion bench``),
 and :func:`monotonic_s` times work off the event loop (the log writer thread's flushes).
@@ -22,7 +29,9 @@ from __future__ import annotations
 
 import asyncio
 import selectors
+import sys
 import time
+import weakref
 from typing import Callable, Protocol
 
 
@@ -58,6 +67,101 @@ class LoopClock:
 
     async def sleep(self, delay_s: float) -> None:
         await asyncio.sleep(delay_s)
+
+    async def sleep_until(self, deadline_s: float) -> None:
+        """Sleep until ``now() >= deadline_s`` (see the module's docstring: a timer fd on a real
+        Linux loop, else ``asyncio.sleep`` of the delay)."""
+        loop = asyncio.get_running_loop()
+        timer = self._timer_for(loop)
+        if timer is None or timer.busy:
+            delay = deadline_s - loop.time()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            return
+        await timer.wait(loop, deadline_s)
+
+    def _timer_for(self, loop):
+        timer = getattr(self, "_timer", None)
+        if timer is not None and timer.loop_ref is loop:
+            return timer
+        if getattr(self, "_timer_failed", False) or isinstance(loop, VirtualTimeLoop) or \
+                type(loop).time is not asyncio.BaseEventLoop.time:
+            return None                        # not the monotonic clock a timer fd runs on
+        if timer is not None:
+            timer.close()
+        try:
+            self._timer = _DeadlineTimer(loop)
+        except OSError:
+            self._timer_failed = True
+            return None
+        return self._timer
+
+
+class _DeadlineTimer:
+    """One Linux ``timerfd`` (CLOCK_MONOTONIC, non-blocking), armed at absolute deadlines and
+    waited for with ``loop.add_reader`` (through ctypes: ``os.timerfd_*`` is Python 3.13's)."""
+
+    CLOCK_MONOTONIC, TFD_NONBLOCK, TFD_CLOEXEC, TFD_TIMER_ABSTIME = 1, 0o4000, 0o2000000, 1
+
+    def __init__(self, loop):
+        import ctypes
+        import ctypes.util
+        import os
+        if not sys.platform.startswith("linux"):
+            raise OSError("timerfd is Linux's")
+
+        class Timespec(ctypes.Structure):
+            _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+        class Itimerspec(ctypes.Structure):
+            _fields_ = [("it_interval", Timespec), ("it_value", Timespec)]
+
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        fd = libc.timerfd_create(self.CLOCK_MONOTONIC, self.TFD_NONBLOCK | self.TFD_CLOEXEC)
+        if fd < 0:
+            raise OSError(ctypes.get_errno(), "timerfd_create failed")
+        self._os, self._libc, self._ctypes = os, libc, ctypes
+        self._spec = Itimerspec()
+        self.fd = fd
+        self.loop_ref = loop
+        self.busy = False
+        weakref.finalize(self, os.close, fd)
+
+    def _arm(self, deadline_s: float) -> None:
+        sec = int(deadline_s)
+        nsec = int((deadline_s - sec) * 1e9)
+        if nsec >= 1_000_000_000:
+            sec, nsec = sec + 1, nsec - 1_000_000_000
+        v = self._spec.it_value
+        v.tv_sec, v.tv_nsec = sec, max(nsec, 1) if sec <= 0 else nsec   # 0, 0 would disarm it
+        if self._libc.timerfd_settime(self.fd, self.TFD_TIMER_ABSTIME, self._ctypes.byref(self._spec),
+                                      None) != 0:
+            raise OSError(self._ctypes.get_errno(), "timerfd_settime failed")
+
+    async def wait(self, loop, deadline_s: float) -> None:
+        fut = loop.create_future()
+
+        def readable():
+            try:
+                self._os.read(self.fd, 8)
+            except BlockingIOError:          # woken spuriously: the deadline is not yet
+                return
+            if not fut.done():
+                fut.set_result(None)
+
+        self.busy = True
+        try:
+            self._arm(deadline_s)
+            loop.add_reader(self.fd, readable)
+            try:
+                await fut
+            finally:
+                loop.remove_reader(self.fd)
+        finally:
+            self.busy = False
+
+    def close(self) -> None:
+        pass                                  # the finalizer closes the fd
 
 
 def stamper(clock: Clock) -> Callable[[], float]:

@@ -1,8 +1,10 @@
 """The flight log: one directory per flight, named by its UTC start time, written as the flight goes.
 
-- ``flight.csv``   one row per control step (header with units; ``companion.report.CsvLog``),
-                   flushed every row, so that a crash loses at most the row being written;
-                   ``companion report DIR`` reads it;
+- ``flight.csv``   one row per control step (header with units; ``companion.report.CsvLog``);
+                   ``companion report DIR`` reads it. The control loop only queues each step's
+                   record (:class:`RowWriter`); a thread of its own turns the records into rows
+                   and writes and flushes them every quarter second, so that a crash (SIGKILL)
+                   loses at most the last quarter second and a normal close loses nothing;
 - ``events.jsonl`` one JSON object per line (modes, failsafes, warnings, MAVSDK log lines),
                    flushed every line;
 - ``flight.tlog``  the MAVLink traffic as a tlog (8-byte big-endian UNIX time in microseconds,
@@ -211,13 +213,70 @@ class TlogWriter:
             self._thread.join(timeout_s)
 
 
+class RowWriter:
+    """flight.csv's rows off the control loop: ``put(record, to_values)`` queues one step's record
+    (any thread; a ``SimpleQueue`` put, no formatting, no I/O); the writer thread turns the
+    records into values with ``to_values``, writes them and flushes every ``flush_s``.
+    ``close()`` writes what is queued, then stops. The first failure (ENOSPC) stops the writing
+    and is handed to ``on_error(exc)`` once (on the writer thread); later records are dropped."""
+
+    def __init__(self, csv: CsvLog, flush_s: float = 0.25):
+        self._csv = csv
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._flush_s = flush_s
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self.on_error: Callable[[BaseException], None] | None = None
+        self.failed = False
+        self.written = 0
+        self._thread = threading.Thread(target=self._run, name="companion-rows", daemon=True)
+        self._thread.start()
+
+    def put(self, record, to_values: Callable[[Any], Sequence]) -> None:
+        self._q.put((record, to_values))
+
+    def flush(self) -> None:
+        """Write what is queued now (on the caller's thread)."""
+        with self._lock:
+            batch = []
+            while True:
+                try:
+                    batch.append(self._q.get_nowait())
+                except queue.Empty:
+                    break
+            if not batch or self.failed:
+                return
+            try:
+                self._csv.write_rows([to_values(rec) for rec, to_values in batch])
+                self.written += len(batch)
+            except Exception as exc:        # a full disk, a closed file: never raised to the loop
+                self.failed = True
+                if self.on_error is not None:
+                    try:
+                        self.on_error(exc)
+                    except Exception:
+                        pass
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._flush_s):
+            self.flush()
+        self.flush()
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        if self._thread.is_alive():
+            self._stop.set()
+            self._thread.join(timeout_s)
+        self.flush()
+
+
 class FlightLog:
     """The four files of one flight."""
 
     def __init__(self, root: str | os.PathLike, columns: Sequence[str], dialect: str = "common",
                  now: _dt.datetime | None = None, clock: Callable[[], float] = monotonic_s):
         self.dir = make_flight_dir(root, now)
-        self.csv = CsvLog(self.dir / "flight.csv", columns)    # companion.report's: flushed per row
+        self.csv = CsvLog(self.dir / "flight.csv", columns)    # companion.report's
+        self.rows = RowWriter(self.csv)          # the service's rows, written by their own thread
         # events are stamped from any thread (MAVSDK's log lines too): a thread-safe time function
         # on the service's clock (real monotonic time, or clock.stamper() of a virtual one)
         self.events = EventLog(self.dir / "events.jsonl", clock)
@@ -240,6 +299,7 @@ class FlightLog:
         if self.closed:
             return
         self.closed = True
-        self.tlog.close(tlog_timeout_s)      # first: its thread fsyncs the other two
+        self.rows.close()                    # every queued row written before anything closes
+        self.tlog.close(tlog_timeout_s)      # then the tlog: its thread fsyncs the other two
         self.csv.close()
         self.events.close()

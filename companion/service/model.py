@@ -5,9 +5,13 @@ No equation of the paper. :func:`companion.service.settings.service_settings` bu
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+import resource
+from array import array
+from dataclasses import dataclass, field
 
 from companion.service import setpoint as sp
+from companion.service.clock import perf_s
 from companion.service.failsafe import FailsafeConfig
 from companion.service.link import LinkError
 
@@ -68,6 +72,51 @@ class ServiceSettings:
         return 1.0 / self.control_rate_hz
 
 
+class Histogram:
+    """Durations (s) in 10 us bins up to ``top_s`` (one bin beyond), with the exact maximum: the
+    median and p99 to 10 us in constant memory, one add per sample on the loop (plain floats)."""
+
+    BIN_S = 1e-5
+
+    def __init__(self, top_s: float = 0.2):
+        self._top = int(top_s / self.BIN_S)
+        self.bins = array("l", bytes(8 * (self._top + 1)))
+        self.n = 0
+        self.max_s = 0.0
+
+    def add(self, x_s: float) -> None:
+        i = int(x_s * 1e5)                  # 1 / BIN_S
+        self.bins[0 if i < 0 else (i if i < self._top else self._top)] += 1
+        self.n += 1
+        if x_s > self.max_s:
+            self.max_s = x_s
+
+    def merged(self, other: "Histogram") -> "Histogram":
+        out = Histogram(self._top * self.BIN_S)
+        out.bins = array("l", (a + b for a, b in zip(self.bins, other.bins)))
+        out.n, out.max_s = self.n + other.n, max(self.max_s, other.max_s)
+        return out
+
+    def quantile_s(self, q: float) -> float | None:
+        """The ``q`` quantile (nearest rank), as the middle of its bin; None when empty."""
+        if self.n == 0:
+            return None
+        rank = max(1, math.ceil(round(q * self.n, 6)))
+        seen = 0
+        for i, c in enumerate(self.bins):
+            seen += c
+            if seen >= rank:
+                return min((i + 0.5) * self.BIN_S, self.max_s)
+        return self.max_s
+
+    def summary_ms(self) -> dict:
+        """n, p50, p99 and max in milliseconds (None when empty)."""
+        def ms(x):
+            return None if x is None else 1e3 * x
+        return {"n": self.n, "p50": ms(self.quantile_s(0.5)), "p99": ms(self.quantile_s(0.99)),
+                "max": ms(self.max_s if self.n else None)}
+
+
 @dataclass
 class StepStats:
     steps: int = 0
@@ -80,6 +129,16 @@ class StepStats:
     send_latency_sum_s: float = 0.0
     sends: int = 0
     send_failures: int = 0
+    # the loop's timing: how late each tick woke, and |period - step| between consecutive ticks
+    late: Histogram = field(default_factory=Histogram)
+    period_error: Histogram = field(default_factory=Histogram)
+    # telemetry to setpoint: from a message's arrival (the link's stamp) to the first setpoint
+    # computed from it handed to the link; messages replaced before any step read them
+    position_to_setpoint: Histogram = field(default_factory=Histogram)
+    attitude_to_setpoint: Histogram = field(default_factory=Histogram)
+    tick_to_send: Histogram = field(default_factory=Histogram)   # the tick's own part of it
+    position_unused: int = 0
+    attitude_unused: int = 0
 
     def as_dict(self) -> dict:
         n = max(self.steps, 1)
@@ -89,7 +148,16 @@ class StepStats:
                 "compute_max_ms": 1e3 * self.compute_max_s,
                 "send_latency_max_ms": 1e3 * self.send_latency_max_s,
                 "send_latency_mean_ms": 1e3 * self.send_latency_sum_s / s,
-                "sends": self.sends, "send_failures": self.send_failures}
+                "sends": self.sends, "send_failures": self.send_failures,
+                "late_ms": self.late.summary_ms(),
+                "period_jitter_ms": self.period_error.summary_ms(),
+                "telemetry_to_setpoint_ms": {
+                    "all": self.position_to_setpoint.merged(self.attitude_to_setpoint).summary_ms(),
+                    "position": self.position_to_setpoint.summary_ms(),
+                    "attitude": self.attitude_to_setpoint.summary_ms(),
+                    "tick_to_send": self.tick_to_send.summary_ms(),
+                    "position_unused": self.position_unused,
+                    "attitude_unused": self.attitude_unused}}
 
 
 @dataclass
@@ -105,3 +173,21 @@ class FlightResult:
 
 class RefusedArmed(LinkError):
     """The vehicle was armed before the service started: it does not take control."""
+
+
+def usage_now():
+    """This process's resource usage now (for :func:`process_usage`)."""
+    return resource.getrusage(resource.RUSAGE_SELF)
+
+
+def process_usage(usage0, perf0: float) -> dict:
+    """This process's CPU time (every thread: the loop, MAVSDK's, the log writers) since
+    ``usage0`` over the wall time since ``perf0`` (1.0: one core busy), and its peak resident
+    memory; the bundled plant's CPU (a child, stopped and waited for by now) beside it."""
+    u, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    wall = perf_s() - perf0
+    cpu = (u.ru_utime - usage0.ru_utime) + (u.ru_stime - usage0.ru_stime)
+    return {"cpu_s": round(cpu, 3), "wall_s": round(wall, 3),
+            "cpu_share": round(cpu / wall, 4) if wall > 0 else None,
+            "rss_peak_mb": round(u.ru_maxrss / 1024.0, 1),          # kB on Linux
+            "children_cpu_s": round(c.ru_utime + c.ru_stime, 3)}

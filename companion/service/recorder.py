@@ -4,7 +4,10 @@ writers that a full disk turns off instead of stopping the flight (no equation o
 :func:`columns` is the one list of the flight log's columns: each :class:`Column` has its names
 and the function that gets its values from one step's :class:`Row`, so the header and the row
 cannot drift apart. :class:`Recorder` writes events and rows; the first failure of either (ENOSPC,
-any error) turns that one off with a warning, and the flight goes on.
+any error) turns that one off with a warning, and the flight goes on. With a log that has a row
+writer thread (:class:`companion.service.flightlog.RowWriter`), the control step only hands over
+its :class:`Row` with the telemetry it used frozen (:class:`FrozenSnapshot`): the row's values
+are made, formatted and written on that thread, off the loop.
 """
 from __future__ import annotations
 
@@ -36,6 +39,18 @@ class Row:
     late_s: float
     compute_s: float
     latency_s: float
+
+
+class FrozenSnapshot:
+    """The telemetry fields a row reads, as they were at the step (the live
+    :class:`~companion.service.telemetry.Snapshot` moves on; its arrays are replaced by each
+    message, never changed in place, so holding them is enough)."""
+
+    __slots__ = ("p", "v", "q", "omega", "acc_up", "position_rx_s", "attitude_rx_s")
+
+    def __init__(self, s):
+        self.p, self.v, self.q, self.omega = s.p, s.v, s.q, s.omega
+        self.acc_up, self.position_rx_s, self.attitude_rx_s = s.acc_up, s.position_rx_s, s.attitude_rx_s
 
 
 @dataclass(frozen=True)
@@ -162,6 +177,13 @@ class Recorder:
         self.columns = columns(term_names)
         self.events_on = log is not None
         self.rows_on = log is not None
+        # a real flight log's row writer thread (the fakes and replay's log take rows at once)
+        self.writer = getattr(log, "rows", None) if log is not None else None
+        if self.writer is not None and not hasattr(self.writer, "put"):
+            self.writer = None
+        if self.writer is not None:
+            self.writer.on_error = self._rows_failed
+        self._values = lambda r: row_values(self.columns, r)
 
     def event(self, kind: str, **fields) -> None:
         if not self.events_on:
@@ -176,9 +198,16 @@ class Recorder:
     def row(self, r: Row) -> None:
         if not self.rows_on:
             return
+        if self.writer is not None:       # off the loop: the writer thread makes and writes it
+            r.snap = FrozenSnapshot(r.snap)
+            self.writer.put(r, self._values)
+            return
         try:
             self.log.csv.write_row(row_values(self.columns, r))
         except Exception as exc:          # e.g. ENOSPC: logging never stops the loop
-            self.rows_on = False
-            self.event("warning", what="flight.csv failed; no more rows are written", error=repr(exc))
-            self.say(f"warning: flight.csv failed ({exc!r}); no more rows, the flight goes on")
+            self._rows_failed(exc)
+
+    def _rows_failed(self, exc: BaseException) -> None:
+        self.rows_on = False
+        self.event("warning", what="flight.csv failed; no more rows are written", error=repr(exc))
+        self.say(f"warning: flight.csv failed ({exc!r}); no more rows, the flight goes on")

@@ -105,6 +105,8 @@ class FlightService(Sequencer, FailsafeActions):
         self._last_watchdog = -math.inf
         self._last_overrun_log = -math.inf
         self._track_rows = 0
+        self._seen_position = self._seen_attitude = None  # telemetry counts the last send saw
+        self._tick_s = math.nan              # clock.now() when the present tick woke
         self._tasks: list[asyncio.Task] = []
         self._waiters: list[tuple[Callable[[], bool], asyncio.Future]] = []
 
@@ -277,10 +279,32 @@ class FlightService(Sequencer, FailsafeActions):
                            count=self.stats.send_failures)
             return math.nan
         latency = perf_s() - t_made
-        self.stats.sends += 1
-        self.stats.send_latency_sum_s += latency
-        self.stats.send_latency_max_s = max(self.stats.send_latency_max_s, latency)
+        st = self.stats
+        st.sends += 1
+        st.send_latency_sum_s += latency
+        st.send_latency_max_s = max(st.send_latency_max_s, latency)
+        out_s = self.clock.now()
+        st.tick_to_send.add(out_s - self._tick_s)
+        self._telemetry_latency(out_s)
         return latency
+
+    def _telemetry_latency(self, out_s: float) -> None:
+        """Each telemetry message's arrival to the first setpoint made from it leaving (``out_s``,
+        the send returned), on the service's clock; messages replaced unread are counted (from
+        the first send on: before it nothing is streamed)."""
+        s, st = self.snap, self.stats
+        seen = self._seen_position
+        if s.position_count != seen and s.position_rx_s is not None:
+            st.position_to_setpoint.add(out_s - s.position_rx_s)
+            if seen is not None:
+                st.position_unused += s.position_count - seen - 1
+            self._seen_position = s.position_count
+        seen = self._seen_attitude
+        if s.attitude_count != seen and s.attitude_rx_s is not None:
+            st.attitude_to_setpoint.add(out_s - s.attitude_rx_s)
+            if seen is not None:
+                st.attitude_unused += s.attitude_count - seen - 1
+            self._seen_attitude = s.attitude_count
 
     def _check_link(self, now_s: float) -> bool:
         """Heartbeat, staleness, geofence (only before the first failsafe); False: stream stopped."""
@@ -303,6 +327,7 @@ class FlightService(Sequencer, FailsafeActions):
     def _step(self, now_s: float, late_s: float) -> None:
         """One tick of the fixed-rate loop."""
         t_start = perf_s()
+        self._tick_s = now_s
         if now_s - self._last_watchdog >= self.cfg.watchdog_interval_s:   # the loop's own watchdog
             self.notifier.watchdog()
             self._last_watchdog = now_s
@@ -345,11 +370,18 @@ class FlightService(Sequencer, FailsafeActions):
             # phase timing stay right: the first step is the next one due
             k = max(self._grid_k + 1, int(math.ceil((clock.now() - self._grid_t0) / step)))
         t0 = self._grid_t0
+        prev_k, prev_now = -2, math.nan
+        # a clock that can wake on a deadline (LoopClock: a timer fd, not asyncio's millisecond
+        # rounding) sleeps to it; another sleeps the delay
+        sleep_until = getattr(clock, "sleep_until", None)
         while True:                           # until run() cancels it
             due = t0 + k * step
             delay = due - clock.now()
             if delay > 0:
-                await clock.sleep(delay)
+                if sleep_until is not None:
+                    await sleep_until(due)
+                else:
+                    await clock.sleep(delay)
             now = clock.now()
             late = now - due
             if late > step:                   # missed whole steps: skip them, keep the grid
@@ -364,9 +396,14 @@ class FlightService(Sequencer, FailsafeActions):
                 due = t0 + k * step
                 late = now - due
             self._grid_k = k
-            self.stats.steps += 1
-            self.stats.late_sum_s += late
-            self.stats.late_max_s = max(self.stats.late_max_s, late)
+            st = self.stats
+            st.steps += 1
+            st.late_sum_s += late
+            st.late_max_s = max(st.late_max_s, late)
+            st.late.add(late)
+            if k == prev_k + 1:               # the period since the last tick (none across a skip)
+                st.period_error.add(abs(now - prev_now - step))
+            prev_k, prev_now = k, now
             self._step(now, late)
             k += 1
 
