@@ -242,7 +242,8 @@ def position_step_callable(controller: str, flight_s: float = 10.0):
     return step, info
 
 
-def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_s: float = 10.0):
+def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_s: float = 10.0,
+                         log_row: str = "values"):
     """A zero-argument callable doing one whole flight control step per call, as ``companion fly``
     runs it each tick (the send left out): the phase's reference
     (:class:`~companion.service.reference.FlightReference`, with its due events), the
@@ -253,7 +254,12 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
 
     The snapshots replayed in a ring are a simulated flight of ``flight_s`` seconds of the
     trajectory (still air) on the vehicle the gains are designed for, after the service's hold
-    (``prestream_s``) and transition, with an end hold of 0.5 s. Returns ``(fn, info)``."""
+    (``prestream_s``) and transition, with an end hold of 0.5 s. Returns ``(fn, info)``.
+
+    ``log_row="values"``: each call returns ``(fields, the row's values)``; ``"queued"``: what the
+    tick does with a real flight log (:meth:`companion.service.recorder.Recorder.row`): the row's
+    record with the telemetry frozen, put on a queue (its values are made on the writer thread)."""
+    import queue
     import argparse
 
     import numpy as np
@@ -302,7 +308,8 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
     hover = setup.vehicle.hover_thrust_norm
     after = {State.PRESTREAM: State.TRANSITION, State.TRANSITION: State.TRACKING,
              State.TRACKING: State.END_HOLD}
-    st = {"k": 0, "state": State.PRESTREAM}
+    st = {"k": 0, "state": State.PRESTREAM, "queue": queue.SimpleQueue()}
+    values = (lambda r: rec.row_values(cols, r)) if log_row == "values" else None
 
     def start():
         control.reset()
@@ -310,7 +317,7 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
         refs.transition = QuinticTransition(first.p, np.zeros(3), np.zeros(3), first.yaw(),
                                             p0, v0, a0, yaw0, dur)
         refs.phase_start_k, refs.track_start_k = 0, None
-        st["k"], st["state"] = 0, State.PRESTREAM
+        st["k"], st["state"], st["queue"] = 0, State.PRESTREAM, queue.SimpleQueue()
 
     start()
 
@@ -331,15 +338,19 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
         snap = snaps[k]
         setp, info = control.compute(snap, refs.at(state, k), hover, cfg.step_s)
         fields = setp.fields(10 * k)
-        row = rec.row_values(cols, rec.Row(k * cfg.step_s, int(state.phase), state is State.TRACKING,
-                                           snap, setp, info, hover, 0.0, 0.0, 0.0, 0.0))
+        row = rec.Row(k * cfg.step_s, int(state.phase), state is State.TRACKING, snap, setp, info,
+                      hover, 0.0, 0.0, 0.0, 0.0)
         st["k"] = k + 1
+        if values is not None:
+            return fields, values(row)
+        row.snap = rec.FrozenSnapshot(snap)
+        st["queue"].put((row, rec.row_values))
         return fields, row
 
     info = {"controller": setup.controller_name, "type": setup.gains["position"]["type"],
             "inner_loop": cfg.inner_loop, "vehicle": setup.vehicle_name,
             "trajectory": setup.trajectory_name, "rate_hz": 1.0 / cfg.step_s,
-            "replayed_steps": len(snaps)}
+            "replayed_steps": len(snaps), "log_row": log_row}
     return step, info
 
 
@@ -367,7 +378,8 @@ def operator_steps(n: int) -> list[dict]:
 
 FLIGHT_STEP_WHAT = ("the whole flight control step of companion fly (reference, telemetry gate, "
                     "position loop, hover scaling, inner loop, setpoint gates, "
-                    "SET_ATTITUDE_TARGET fields, log row; the send left out)")
+                    "SET_ATTITUDE_TARGET fields, the log row's record queued for the writer "
+                    "thread; the send left out)")
 
 
 def _has_attitude(controller: str) -> bool:
@@ -391,7 +403,7 @@ def bench_step(controllers: list[str] | None = None, n: int = 5000, operators: b
     for name in names:
         inner = ("autopilot", "companion") if _has_attitude(name) else ("autopilot",)
         for inner_loop in inner:
-            fn, info = flight_step_callable(name, inner_loop)
+            fn, info = flight_step_callable(name, inner_loop, log_row="queued")
             flight.append({**info, **time_calls(fn, n)})
         fn, info = position_step_callable(name)
         steps.append({**info, **time_calls(fn, n)})
@@ -476,7 +488,7 @@ def bench_summary(quick: bool = False, controller: str | None = None) -> dict:
     """
     why = dict(NOT_MEASURED)
     name = controller or default_flight_controller() or "fopid-splane"
-    fn, info = flight_step_callable(name)
+    fn, info = flight_step_callable(name, log_row="queued")
     step = time_calls(fn, 2000 if quick else 10000)
     pfn, pinfo = position_step_callable(name)
     pos = time_calls(pfn, 2000 if quick else 10000)

@@ -25,6 +25,7 @@ from companion.core.errors import NonFiniteError
 
 TYPE_MASK_ATTITUDE = 1 | 2 | 4
 TYPE_MASK_RATES = 128
+_IDENTITY = (1.0, 0.0, 0.0, 0.0)
 
 
 class UnsafeSetpoint(ValueError):
@@ -49,7 +50,7 @@ class Limits:
 
 @dataclass(frozen=True)
 class Setpoint:
-    q: np.ndarray            # (4,) unit, w >= 0
+    q: tuple                 # 4 floats, unit, w >= 0
     thrust_norm: float
     body_rates: tuple | None   # 3 floats, rad/s, in rate mode; None in attitude mode
     tilt_limited: bool
@@ -62,7 +63,7 @@ class Setpoint:
         else:
             mask, rates, q = TYPE_MASK_RATES, self.body_rates, self.q
         return {"time_boot_ms": int(time_boot_ms) & 0xFFFFFFFF, "type_mask": mask,
-                "q": [float(x) for x in q],
+                "q": list(q) if type(q) is tuple else [float(x) for x in q],
                 "body_roll_rate": float(rates[0]), "body_pitch_rate": float(rates[1]),
                 "body_yaw_rate": float(rates[2]), "thrust": float(self.thrust_norm),
                 "thrust_body": [0.0, 0.0, 0.0]}
@@ -108,7 +109,9 @@ def limit_tilt(q, tilt_max_rad: float) -> tuple[np.ndarray, bool]:
 
 def unit4(q) -> tuple[float, float, float, float]:
     """q / |q| as 4 floats (as :func:`companion.core.quaternion.qnormalize`)."""
-    w, x, y, z = q.tolist() if type(q) is np.ndarray else (float(c) for c in q)
+    w, x, y, z = q.tolist() if type(q) is np.ndarray else q
+    if not (type(w) is float and type(x) is float and type(y) is float and type(z) is float):
+        w, x, y, z = float(w), float(x), float(y), float(z)
     n = math.sqrt(w * w + x * x + y * y + z * z)
     if not math.isfinite(n) or n < 1e-12:
         raise ValueError(f"cannot normalise quaternion {[w, x, y, z]}")
@@ -182,7 +185,7 @@ def make_attitude_setpoint(q_d, thrust_norm: float, limits: Limits) -> Setpoint:
     """Checked attitude + thrust setpoint; raises UnsafeSetpoint for non-finite input."""
     if not _all_finite(q_d, thrust_norm):
         raise NonFiniteSetpoint(f"non-finite setpoint: q={q_d}, thrust={thrust_norm}")
-    q, tilted = gate_attitude(q_d, limits)
+    q, tilted = gate_attitude_f(q_d, limits)
     thr = float(thrust_norm)
     clipped = min(max(thr, limits.thrust_min_norm), limits.thrust_max_norm)
     return Setpoint(q, clipped, None, tilted, clipped != thr)
@@ -199,7 +202,7 @@ def make_rate_setpoint(rates, thrust_norm: float, limits: Limits, tilt_limited: 
     r = tuple(min(max(float(c), -rmax), rmax) for c in vals)
     thr = float(thrust_norm)
     clipped = min(max(thr, limits.thrust_min_norm), limits.thrust_max_norm)
-    return Setpoint(quat.IDENTITY.copy(), clipped, r, bool(tilt_limited), clipped != thr)
+    return Setpoint(_IDENTITY, clipped, r, bool(tilt_limited), clipped != thr)
 
 
 # SET_POSITION_TARGET_LOCAL_NED: position, velocity, acceleration and yaw used; yaw rate ignored

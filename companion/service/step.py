@@ -77,6 +77,11 @@ def _finite(*arrays) -> bool:
     return True
 
 
+def _floats(a):
+    """An array's components as a list of floats (a sequence as it is)."""
+    return a.tolist() if type(a) is np.ndarray else a
+
+
 class ControlStep:
     """One control step (see the module's docstring); ``position_loop`` and ``attitude_loop`` are
     the core's loops, stepped here and nowhere else during a flight."""
@@ -107,12 +112,14 @@ class ControlStep:
         """The setpoint for ``ref`` from the telemetry in ``snap`` (``p``, ``v``, ``q``, ``omega``),
         and its :class:`StepInfo`. Raises :class:`~companion.service.setpoint.UnsafeSetpoint`
         (a :class:`~companion.core.errors.NonFiniteError` for NaN/inf) for what must not be sent."""
-        if not _finite(snap.p, snap.v, snap.q, snap.omega) or not 0.5 < math.hypot(*snap.q) < 2.0:
+        # the telemetry as plain floats, once (the snapshot's arrays are read once per step)
+        p, v, q = _floats(snap.p), _floats(snap.v), _floats(snap.q)
+        if not _finite(p, v, q, snap.omega) or not 0.5 < math.hypot(*q) < 2.0:
             bad = check_finite(position=snap.p, velocity=snap.v, attitude=snap.q,
                                angular_velocity=snap.omega)
             if bad is None:                    # finite, but zero, denormal or huge: no rotation
                 bad = Verdict(Failsafe.NON_FINITE,
-                              f"non-finite attitude: |q| = {math.hypot(*snap.q):.3g}")
+                              f"non-finite attitude: |q| = {math.hypot(*q):.3g}")
             raise sp.NonFiniteSetpoint(bad.detail)
         if self.setpoints == "position":
             setp = sp.make_position_target(ref.p, ref.v, ref.a, ref.yaw)
@@ -123,14 +130,14 @@ class ControlStep:
         # its vertical priority at the top) is the same as the normalised gate's
         scale_n = weight / hover_norm                      # newtons per unit of thrust_norm
         self.position_loop.set_thrust_limits(lim.thrust_min_norm * scale_n, lim.thrust_max_norm * scale_n)
-        cmd = self.position_loop.update(ref.p, ref.v, ref.a, ref.yaw, snap.p, snap.v, dt_s)
+        cmd = self.position_loop.update(ref.p, ref.v, ref.a, ref.yaw, p, v, dt_s)
         # |f| = thrust / m: the mass cancels in the normalised thrust
         thrust_norm = hover_norm * cmd.thrust_n / weight
         if self.rates:
             # the rates steer to the wanted attitude after the same hard tilt gate as the
             # attitude form, so that this path cannot command past the limit either
             q_gate, tilted = sp.gate_attitude_f(cmd.q_d_f, lim)
-            rates = self.attitude_loop.update_rates_f(q_gate, sp.unit4(snap.q), dt_s)
+            rates = self.attitude_loop.update_rates_f(q_gate, sp.unit4(q), dt_s)
             setp = sp.make_rate_setpoint(rates, thrust_norm, lim, tilt_limited=tilted)
             q_target = q_gate
         else:
