@@ -174,6 +174,11 @@ def gate_attitude_f(q_d, limits: Limits) -> tuple[tuple, bool]:
     """:func:`gate_attitude` with the quaternion as a tuple of 4 floats (the flight's path)."""
     if not _all_finite(q_d):
         raise NonFiniteSetpoint(f"non-finite attitude: q={q_d}")
+    return _gate_finite(q_d, limits)
+
+
+def _gate_finite(q_d, limits: Limits) -> tuple[tuple, bool]:
+    """:func:`gate_attitude_f` for a ``q_d`` already checked finite."""
     try:
         q = _canonical(*unit4(q_d))
     except ValueError as exc:
@@ -185,7 +190,7 @@ def make_attitude_setpoint(q_d, thrust_norm: float, limits: Limits) -> Setpoint:
     """Checked attitude + thrust setpoint; raises UnsafeSetpoint for non-finite input."""
     if not _all_finite(q_d, thrust_norm):
         raise NonFiniteSetpoint(f"non-finite setpoint: q={q_d}, thrust={thrust_norm}")
-    q, tilted = gate_attitude_f(q_d, limits)
+    q, tilted = _gate_finite(q_d, limits)
     thr = float(thrust_norm)
     clipped = min(max(thr, limits.thrust_min_norm), limits.thrust_max_norm)
     return Setpoint(q, clipped, None, tilted, clipped != thr)
