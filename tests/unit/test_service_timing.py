@@ -1,0 +1,119 @@
+"""What the flight service records about its own timing, and the log rows written off the loop:
+the histograms' figures, the loop's deadline sleep, the row writer thread, and the per-message
+telemetry-to-setpoint accounting (on virtual time: outcomes, never a real-time bound)."""
+import asyncio
+import errno
+import math
+import sys
+
+import pytest
+
+from companion import report
+from companion.service.clock import LoopClock, VirtualTimeLoop, run_virtual
+from companion.service.flightlog import FlightLog
+from companion.service.model import Histogram
+from tests.unit.test_service_loop import FakeLink, fly, make_service, settings
+
+
+def test_a_histogram_gives_the_median_p99_and_max_of_its_samples_to_its_bin():
+    # GIVEN 1000 durations 0.1 ms, 0.2 ms, ... 100 ms (and one negative, counted in the first bin)
+    h = Histogram(top_s=0.05)
+    for i in range(1, 1001):
+        h.add(i * 1e-4)
+    h.add(-1e-6)
+    # WHEN summarised THEN the nearest-rank figures, to the 10 us bin; beyond the top the max is exact
+    s = h.summary_ms()
+    assert s["n"] == 1001
+    assert s["p50"] == pytest.approx(50.0, abs=0.11)
+    assert s["max"] == pytest.approx(100.0)
+    assert s["p99"] == pytest.approx(50.005, abs=1e-9)      # the top bin: 50 ms and beyond
+    assert Histogram().summary_ms() == {"n": 0, "p50": None, "p99": None, "max": None}
+    both = h.merged(h)
+    assert both.n == 2002 and both.summary_ms()["p50"] == s["p50"]
+
+
+def test_the_deadline_sleep_wakes_at_or_after_its_deadline_on_a_real_loop_and_exactly_on_virtual_time():
+    clock = LoopClock()
+
+    async def real():
+        deadlines = [clock.now() + 0.002 * (k + 1) for k in range(20)]
+        woke = []
+        for d in deadlines:
+            await clock.sleep_until(d)
+            woke.append(clock.now())
+        return deadlines, woke
+
+    deadlines, woke = asyncio.run(real())
+    assert all(w >= d for d, w in zip(deadlines, woke))
+    if sys.platform.startswith("linux"):
+        assert getattr(clock, "_timer", None) is not None       # the timer fd, not asyncio.sleep
+
+    async def virtual():
+        await clock.sleep_until(12.345)
+        return clock.now()
+
+    assert run_virtual(virtual(), start_s=10.0) == 12.345
+
+
+def test_the_row_writer_thread_writes_every_queued_row_in_order_by_the_close(tmp_path):
+    # GIVEN a flight log, and 500 records queued from this thread
+    log = FlightLog(tmp_path, ["k", "k2"])
+    for k in range(500):
+        log.rows.put(k, lambda k: (k, k * k))
+    # WHEN the log is closed (a normal stop)
+    log.close()
+    # THEN every row is in flight.csv, in order, none lost
+    cols = report.read_csv(log.csv.path)
+    assert cols["k"].tolist() == list(range(500)) and cols["k2"].tolist() == [k * k for k in range(500)]
+
+
+def test_a_failing_row_writer_reports_once_and_drops_the_rest_without_raising(tmp_path):
+    log = FlightLog(tmp_path, ["a"])
+    errors = []
+    log.rows.on_error = errors.append
+
+    def full(_):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    try:
+        for _ in range(3):
+            log.rows.put(None, full)
+            log.rows.flush()
+        log.rows.put(1, lambda a: (a,))
+    finally:
+        log.close()
+    assert len(errors) == 1 and errors[0].errno == errno.ENOSPC
+    assert log.rows.failed and log.rows.written == 0
+
+
+def test_each_telemetry_message_is_counted_once_from_its_arrival_to_the_first_setpoint_made_from_it():
+    # GIVEN the fake PX4 (telemetry at 50 Hz) and the service's loop at 100 Hz, on virtual time
+    cfg = settings()
+    link = FakeLink()
+    svc, _ = make_service(cfg, link)
+
+    async def go():
+        return await fly(svc, link)
+
+    loop = VirtualTimeLoop(0.0)
+    try:
+        asyncio.set_event_loop(loop)
+        res = loop.run_until_complete(go())
+    finally:
+        asyncio.set_event_loop(None)
+        loop.close()
+    assert res.exit_code == 0, res.reason
+    lat = res.stats["telemetry_to_setpoint_ms"]
+    sends = res.stats["sends"]
+    # THEN each message is taken once, by the next tick (within one control period; the first
+    # setpoint of the stream takes a message up to one telemetry period old), none replaced
+    # unread, one per two setpoints (50 Hz into 100 Hz)
+    for name in ("position", "attitude"):
+        assert lat[f"{name}_unused"] == 0
+        assert abs(lat[name]["n"] - sends / 2) <= 2, (lat[name]["n"], sends)
+        assert 0.0 <= lat[name]["p50"] <= 1e3 * cfg.step_s + 0.01       # (to the 10 us bin)
+        assert lat[name]["max"] <= 1e3 * 0.02 + 1e-6
+    assert lat["all"]["n"] == lat["position"]["n"] + lat["attitude"]["n"]
+    # and the virtual loop wakes exactly on its grid
+    assert res.stats["period_jitter_ms"]["p99"] < 1e-3 and res.stats["late_ms"]["max"] < 1e-6
+    assert math.isfinite(lat["tick_to_send"]["p50"])
