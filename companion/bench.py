@@ -466,13 +466,12 @@ def _fly_summary(repeat: int) -> tuple[dict | None, str | None]:
     args = argparse.Namespace(repeat=repeat, duration=None, json=True, seed=0)
     with contextlib.redirect_stdout(buf):
         status = importlib.import_module(name).run(args)
-    if status != 0:
-        return None, f"bench fly exited with status {status}"
     lines = buf.getvalue().strip().splitlines()
     try:
+        # a failed tracking flight (status 1) still reports the timing flights
         return json.loads(lines[-1]), None
     except (IndexError, json.JSONDecodeError):
-        return None, "bench fly printed no JSON object"
+        return None, f"bench fly exited with status {status} and printed no JSON object"
 
 
 def bench_summary(quick: bool = False, controller: str | None = None) -> dict:

@@ -233,41 +233,53 @@ def run(args) -> int:
     busy_requests = min(32, (os.cpu_count() or 1) + 4) + 2
     results = {"attitude": [], "position": []}
     latency = None
+    failed = None
     for i in range(repeat):
         for mode in ("attitude", "position"):
             say(f"flight {i + 1}/{repeat}: {'companion controller' if mode == 'attitude' else 'autopilot position controller'}")
             pr = cli_fly.prepare(_fly_args("spiral", mode, duration, root))
             hook = load if (mode == "attitude" and i == 0) else None
             s = cli_fly.fly_prepared(pr, hook=hook, say=lambda t: None)
-            if s["exit_code"] != 0 or s["iae"]["total"] is None:
-                say(f"flight failed: exit {s['exit_code']} ({s['reason']}); log {s['log_dir']}")
-                return 1
-            results[mode].append(s)
-            if hook is not None:
+            if hook is not None and s["exit_code"] == 0:
                 window = (load_info.get("t_start_s", 0.0), load_info.get("t_end_s", 1e9))
                 latency = _latency_stats(s["log_dir"], window)
+            if s["exit_code"] != 0 or s["iae"]["total"] is None:
+                failed = f"{mode} flight: exit {s['exit_code']} ({s['reason']}); log {s['log_dir']}"
+                say(f"flight failed: {failed}")
+                break
+            results[mode].append(s)
+        if failed:
+            break
+    # the timing flights fly whatever became of the others (a loaded machine fails a flight now
+    # and then: its timing figures are still the loop's)
     timing = timing_flights(root, duration, say)
-    comp = statistics.median(r["iae"]["total"] for r in results["attitude"])
-    base = statistics.median(r["iae"]["total"] for r in results["position"])
+    comp = statistics.median(r["iae"]["total"] for r in results["attitude"]) if results["attitude"] else None
+    base = statistics.median(r["iae"]["total"] for r in results["position"]) if results["position"] else None
+    first = (results["attitude"] or [{}])[0]
     out = {
-        "trajectory": "spiral", "controller": results["attitude"][0]["controller"],
+        "trajectory": "spiral", "controller": first.get("controller"),
+        "tracking_failed": failed,
         "companion_iae_total": comp, "autopilot_position_iae_total": base,
-        "ratio_companion_over_autopilot": comp / base if base > 0 else None,
-        "companion_iae": results["attitude"][0]["iae"], "autopilot_iae": results["position"][0]["iae"],
-        "repeat": repeat, "duration_s": results["attitude"][0]["trajectory_duration_s"],
+        "ratio_companion_over_autopilot": comp / base if comp is not None and base else None,
+        "companion_iae": first.get("iae"),
+        "autopilot_iae": (results["position"] or [{}])[0].get("iae"),
+        "repeat": repeat, "duration_s": first.get("trajectory_duration_s"),
         "latency": latency,
         "load": {"slow_requests": busy_requests, "pending_when_measured": load_info.get("pending"),
                  "wrapper_send_ms": 1e3 * load_info["wrapper_send_s"]
                  if "wrapper_send_s" in load_info else None},
-        "loop": results["attitude"][0]["loop"], "timing": timing,
+        "loop": first.get("loop"), "timing": timing,
         "mavsdk_calls_in_tick": mavsdk_calls.get("calls"),
         "machine": _machine(), "load_average": _loadavg(), "log_root": root,
     }
     if as_json:
         print(json.dumps(out, allow_nan=False))
     else:
-        print(f"spiral, total IAE (eq. 22): companion {comp:.3f} m s, autopilot's position "
-              f"controller {base:.3f} m s, ratio {out['ratio_companion_over_autopilot']:.3f}")
+        if failed:
+            print(f"tracking comparison: not flown to the end ({failed})")
+        else:
+            print(f"spiral, total IAE (eq. 22): companion {comp:.3f} m s, autopilot's position "
+                  f"controller {base:.3f} m s, ratio {out['ratio_companion_over_autopilot']:.3f}")
         if latency:
             a, l = latency.get("all"), latency.get("loaded")
             print(f"setpoint send latency: median {a['median_ms']:.3f} ms, p99 {a['p99_ms']:.3f} ms, "
@@ -279,13 +291,16 @@ def run(args) -> int:
                 print(f"  the same send through the loaded executor (mavsdk.asyncio style): "
                       f"{out['load']['wrapper_send_ms']:.1f} ms")
         lp = out["loop"]
-        print(f"loop: {lp['steps']} steps, {lp['missed_steps']} missed, late max {lp['late_max_ms']:.2f} ms")
+        if lp:
+            print(f"loop: {lp['steps']} steps, {lp['missed_steps']} missed, late max "
+                  f"{lp['late_max_ms']:.2f} ms")
         for name, c in sorted((out["mavsdk_calls_in_tick"] or {}).items()):
             print(f"  MAVSDK call in the tick: {name}: {c['n']} calls, mean "
                   f"{c['total_ms'] / max(c['n'], 1) * 1e3:.1f} us, max {c['max_ms']:.3f} ms")
         print(format_timing(timing))
-        print(f"machine: {out['machine']['cpu']} ({out['machine']['cores']} cores), logs {root}")
-    return 0
+        print(f"machine: {out['machine']['cpu']} ({out['machine']['cores']} cores), load average "
+              f"{out['load_average']}, logs {root}")
+    return 1 if failed else 0
 
 
 def _loadavg():
