@@ -561,11 +561,14 @@ def format_summary(r: dict) -> str:
                if r.get("position_step_us") else []),
              f"loop jitter p99: 100 Hz {v(r['loop_jitter_ms']['p99_100hz'], '.3f')} ms, "
              f"250 Hz {v(r['loop_jitter_ms']['p99_250hz'], '.3f')} ms",
-             f"latency p99 {v(r['latency_ms']['p99'], '.3f')} ms; rss {v(r['rss_mb'], '.1f')} MB",
+             f"telemetry-to-setpoint latency p50 {v(r['latency_ms'].get('p50'), '.3f')} ms, p99 "
+             f"{v(r['latency_ms']['p99'], '.3f')} ms; rss {v(r['rss_mb'], '.1f')} MB, CPU "
+             f"{v(r.get('cpu_share'), '.3f')} of a core",
              f"simulator {r['sim_x_realtime']:.1f}x real time, plant "
              f"{v(r['plant_x_realtime'], '.1f')}x real time"]
     lines += [f"  {k}: {w}" for k, w in r["why"].items()]
     m = r["machine"]
     lines.append(f"  machine: {m['cpu']}, {m['cores']} cores ({m['cores_usable']} usable), "
-                 f"{m['machine']}, Python {m['python']}, numpy {m['numpy']}")
+                 f"{m['machine']}, Python {m['python']}, numpy {m['numpy']}; load average "
+                 f"{r.get('load_average')}")
     return "\n".join(lines)
