@@ -22,6 +22,7 @@ import numpy as np
 
 from companion.core import quaternion as quat
 from companion.core.errors import NonFiniteError
+from companion.service.fastinit import fast_frozen
 
 TYPE_MASK_ATTITUDE = 1 | 2 | 4
 TYPE_MASK_RATES = 128
@@ -48,6 +49,7 @@ class Limits:
     rate_max_rad_s: float = math.radians(220.0)
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class Setpoint:
     q: tuple                 # 4 floats, unit, w >= 0

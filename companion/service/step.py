@@ -27,8 +27,10 @@ import numpy as np
 
 from companion.service import setpoint as sp
 from companion.service.failsafe import Failsafe, Verdict, check_finite
+from companion.service.fastinit import fast_frozen
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class Reference:
     """The phase's reference: NED position, velocity, acceleration (3 floats each: tuples on the
@@ -42,6 +44,7 @@ class Reference:
     t: float
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class StepInfo:
     """What one step computed besides the setpoint (the flight log's values).

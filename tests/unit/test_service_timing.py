@@ -117,3 +117,40 @@ def test_each_telemetry_message_is_counted_once_from_its_arrival_to_the_first_se
     # and the virtual loop wakes exactly on its grid
     assert res.stats["period_jitter_ms"]["p99"] < 1e-3 and res.stats["late_ms"]["max"] < 1e-6
     assert math.isfinite(lat["tick_to_send"]["p50"])
+
+
+def test_the_fast_frozen_init_makes_the_same_frozen_dataclass_and_leaves_what_it_cannot_do():
+    import dataclasses
+
+    from companion.service.fastinit import fast_frozen
+
+    @dataclasses.dataclass(frozen=True)
+    class Plain:
+        a: float
+        b: tuple = (1.0,)
+        c: object = None
+
+    @fast_frozen
+    @dataclasses.dataclass(frozen=True)
+    class Fast:
+        a: float
+        b: tuple = (1.0,)
+        c: object = None
+
+    # GIVEN the same frozen dataclass with and without the fast init WHEN made alike
+    for args, kw in (((2.0,), {}), ((2.0, (3.0,)), {"c": "x"}), ((), {"a": 1.0, "c": 4})):
+        p, f = Plain(*args, **kw), Fast(*args, **kw)
+        # THEN the same fields, values, equality and hash, and still frozen
+        assert dataclasses.astuple(p) == dataclasses.astuple(f) and hash(p) == hash(Fast(*args, **kw))
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            f.a = 0.0
+    with pytest.raises(TypeError):
+        Fast()                                      # a is required, as in the dataclass
+    assert Fast.__init__ is not Plain.__init__
+
+    @dataclasses.dataclass(frozen=True)
+    class Factory:
+        a: list = dataclasses.field(default_factory=list)
+
+    init = Factory.__init__
+    assert fast_frozen(Factory).__init__ is init and Factory().a == []
