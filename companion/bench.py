@@ -512,6 +512,9 @@ def bench_summary(quick: bool = False, controller: str | None = None) -> dict:
         else:
             lat = fly.get("latency") or {}
             send = {k: (lat.get("all") or {}).get(f"{k}_ms") for k in ("median", "p99", "max")}
+            if send["median"] is None:
+                send = None
+                why["send_latency_ms"] = f"bench fly's loaded flight: {fly.get('tracking_failed')}"
             by_rate = {t["rate_hz"]: t for t in fly.get("timing") or [] if "error" not in t}
             for rate, key in ((100.0, "p99_100hz"), (250.0, "p99_250hz")):
                 t = by_rate.get(rate)
