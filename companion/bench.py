@@ -500,7 +500,7 @@ def bench_summary(quick: bool = False, controller: str | None = None) -> dict:
         why["plant_x_realtime"] = f"the plant's bench failed: {e}"
     jitter = {"p99_100hz": None, "p99_250hz": None}
     latency = {"p50": None, "p99": None, "max": None}
-    rss = send = cpu = None
+    rss = send = cpu = fly_calls = None
     if quick:
         for k in FLY_KEYS:
             why[k] = "needs real-time flights (bench fly, about four minutes): left out by --quick"
@@ -511,6 +511,7 @@ def bench_summary(quick: bool = False, controller: str | None = None) -> dict:
                 why[k] = f"bench fly: {fail}"
         else:
             lat = fly.get("latency") or {}
+            fly_calls = fly.get("mavsdk_calls_in_tick")
             send = {k: (lat.get("all") or {}).get(f"{k}_ms") for k in ("median", "p99", "max")}
             if send["median"] is None:
                 send = None
@@ -541,6 +542,7 @@ def bench_summary(quick: bool = False, controller: str | None = None) -> dict:
         "latency_ms": {**latency, "what": "telemetry message's arrival to the send of the first "
                                           "setpoint computed from it, per message, 100 Hz"},
         "send_latency_ms": send,
+        "mavsdk_calls_in_tick": fly_calls,
         "rss_mb": rss,
         "cpu_share": cpu,
         "load_average": list(os.getloadavg()),
