@@ -293,18 +293,12 @@ class FlightService(Sequencer, FailsafeActions):
         the send returned), on the service's clock; messages replaced unread are counted (from
         the first send on: before it nothing is streamed)."""
         s, st = self.snap, self.stats
-        seen = self._seen_position
-        if s.position_count != seen and s.position_rx_s is not None:
-            st.position_to_setpoint.add(out_s - s.position_rx_s)
-            if seen is not None:
-                st.position_unused += s.position_count - seen - 1
-            self._seen_position = s.position_count
-        seen = self._seen_attitude
-        if s.attitude_count != seen and s.attitude_rx_s is not None:
-            st.attitude_to_setpoint.add(out_s - s.attitude_rx_s)
-            if seen is not None:
-                st.attitude_unused += s.attitude_count - seen - 1
-            self._seen_attitude = s.attitude_count
+        self._seen_position, unused = _first_use(st.position_to_setpoint, s.position_count,
+                                                 s.position_rx_s, self._seen_position, out_s)
+        st.position_unused += unused
+        self._seen_attitude, unused = _first_use(st.attitude_to_setpoint, s.attitude_count,
+                                                 s.attitude_rx_s, self._seen_attitude, out_s)
+        st.attitude_unused += unused
 
     def _check_link(self, now_s: float) -> bool:
         """Heartbeat, staleness, geofence (only before the first failsafe); False: stream stopped."""
@@ -478,3 +472,13 @@ class FlightService(Sequencer, FailsafeActions):
             # an error while flying: the same as an exception in the loop
             self._raise_failsafe(Verdict(Failsafe.LOOP_EXCEPTION, self.reason))
         return EXIT_ERROR, False
+
+
+def _first_use(hist, count: int, rx_s: float | None, seen: int | None, out_s: float):
+    """A stream's newest message (the ``count``-th, stamped ``rx_s``) is read by a setpoint sent at
+    ``out_s``: its latency into ``hist`` if no earlier setpoint read it (``seen``: the count the
+    last one saw). Returns the new ``seen`` and how many messages came and went unread between."""
+    if count == seen or rx_s is None:
+        return seen, 0
+    hist.add(out_s - rx_s)
+    return count, (count - seen - 1 if seen is not None else 0)
