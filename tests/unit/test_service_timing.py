@@ -154,3 +154,37 @@ def test_the_fast_frozen_init_makes_the_same_frozen_dataclass_and_leaves_what_it
 
     init = Factory.__init__
     assert fast_frozen(Factory).__init__ is init and Factory().a == []
+
+
+@pytest.mark.parametrize("inner_loop", ["autopilot", "companion"])
+def test_a_queued_log_record_gives_later_the_row_it_would_have_given_at_once(inner_loop):
+    # GIVEN the whole flight step over a 2 s flight, once making each row at once and once
+    # queueing each step's record as the tick does (the writer thread makes the row later)
+    from companion import bench
+    from companion.service import recorder as rec
+
+    at_once, _ = bench.flight_step_callable("z410-fopid-splane", inner_loop, flight_s=2.0)
+    queued, info = bench.flight_step_callable("z410-fopid-splane", inner_loop, flight_s=2.0,
+                                              log_row="queued")
+    n = info["replayed_steps"]
+    want = [at_once()[1] for _ in range(n)]
+    records = [queued()[1] for _ in range(n)]
+    # WHEN the rows are made from the records only after the whole flight was stepped
+    cols = rec.columns(_term_names())
+    got = [rec.row_values(cols, r) for r in records]
+    # THEN they are the same rows, bit for bit: nothing a record holds was changed by the steps
+    # after it
+    import numpy as np
+    np.testing.assert_array_equal(np.array(got, dtype=float), np.array(want, dtype=float))
+    assert len(got) == n and all(type(r.snap) is rec.FrozenSnapshot for r in records)
+
+
+def _term_names():
+    import argparse
+    import os
+
+    from companion.service import cli_fly
+    sub = argparse.ArgumentParser().add_subparsers()
+    args = cli_fly.add_parser(sub).parse_args(["--controller", "z410-fopid-splane", "--log-dir",
+                                               os.devnull])
+    return cli_fly.prepare(args).term_names
