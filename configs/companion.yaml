@@ -47,5 +47,21 @@ failsafe:
   geofence_alt_max_m: 30.0
   geofence_alt_min_m: 0.3
   ardupilot_guid_timeout_max_s: 1.0  # ArduPilot: refuse if GUID_TIMEOUT (stale setpoint kept) is longer
+outer_loop:
+  lag_compensation:         # the autopilot's attitude lag (companion/core/lag_compensation.py)
+    enabled: false          # --lag-compensation on|off
+    attitude_tau_s: 0.25    # first-order lag of the attitude response (PX4 SIH: 0.25-0.3 s)
+    identify: false         # identify it on line from commanded against measured tilt
+    predict: true           # predict p, v by the telemetry age + delay_s + horizon_tau * tau
+    lead: true              # feed-forward a_ref + tau * jerk
+    tau_min_s: 0.05         # identification bounds
+    tau_max_s: 0.6
+    identify_window_s: 10.0
+    tau_rate: 0.05          # s per s
+    min_excitation_deg: 1.0
+    delay_s: 0.0
+    horizon_tau: 1.0
+    accel_blend_s: 0.5      # measured acceleration below 1 / this, the lag model's above
+    rate_filter_s: 0.0      # low-pass on the velocity of the error rate (0: none)
 log:
   dir: logs/flights         # one directory per flight, named by its UTC start time

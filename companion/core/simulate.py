@@ -31,7 +31,10 @@ controller specs for ``controllers.build`` (3 channels each; position output in 
 output in rad/s^2); ``loop`` as above; ``rates`` (optional) ``rate_pos_hz`` / ``rate_att_hz``.
 
 Pure: no files, no clocks; randomness only from the disturbance, seeded with ``seed`` (recorded in
-the result). The inner loops run on plain floats (the model's ``step_flat`` and the mixer's
+the result). ``lag_compensation`` (a :class:`~companion.core.lag_compensation.LagCompensation`,
+default None: off) runs in the position step as in the flight service (identification on the
+vehicle's attitude, prediction with no telemetry age, the lead from the trajectory's ``jerk_f``);
+it is reset at the start. The inner loops run on plain floats (the model's ``step_flat`` and the mixer's
 ``rotor_speeds_f``); numpy arrays are built once at the end.
 """
 from __future__ import annotations
@@ -165,6 +168,7 @@ class SimResult:
     max_thrust_n: float
     disturbance: dict[str, Any] = field(default_factory=dict)   # seeds and spec (replayable)
     off_grid_steps: dict[str, int] = field(default_factory=dict)
+    lag_compensation: dict[str, np.ndarray] = field(default_factory=dict)  # lag_tau_s, lag_horizon_s (N,) when on
 
     @property
     def error(self) -> np.ndarray:
@@ -232,7 +236,8 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
              rate_pos_hz: float = 100.0, rate_att_hz: float = 500.0, physics_hz: float = 1000.0,
              seed: int = 0, progress: Callable[[float], None] | None = None, *,
              loop: Mapping[str, Any] | LoopSettings | None = None, start_m=None,
-             ground_z_m: float | None = 0.0, diverge_error_m: float = DIVERGE_ERROR_M) -> SimResult:
+             ground_z_m: float | None = 0.0, diverge_error_m: float = DIVERGE_ERROR_M,
+             lag_compensation=None) -> SimResult:
     """Fly ``trajectory`` with the two controllers on ``vehicle``; see the module docstring.
 
     ``disturbance``: a disturbance-file mapping (built here with ``seed``), a built
@@ -297,6 +302,7 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
 
     def result(rows: int) -> SimResult:
         arr = {k: np.array(v[:rows], dtype=float) for k, v in rec.items() if k not in ("sat", "att_sat")}
+        lag_rows = {k: arr.pop(k) for k in ("lag_tau_s", "lag_horizon_s") if k in arr}
         tt = arr["t"]
         m = metrics.tracking_metrics(tt, arr["p_ref"], arr["p"])
         return SimResult(
@@ -314,11 +320,18 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
             max_thrust_n=float(vehicle.max_thrust_n),
             disturbance=dist.describe(),
             off_grid_steps={"position": int(pos_ctrl.off_grid_steps),
-                            "attitude": int(att_ctrl.off_grid_steps)})
+                            "attitude": int(att_ctrl.off_grid_steps)},
+            lag_compensation=lag_rows)
 
     # the reference, and (with feed-forward) the body rate of the attitude that realises the
     # reference acceleration alone (differential flatness), differenced over one position step
     refs = [trajectory.sample(k * dt_pos) for k in range(n_rows + 1)]
+    lag = lag_compensation
+    if lag is not None:
+        lag.reset()
+        jerk_f = getattr(trajectory, "jerk_f", None)
+        lag_tau = rec["lag_tau_s"] = []
+        lag_h = rec["lag_horizon_s"] = []
     # in the earth frame: the body rates of the reference attitude belong to *its* body axes,
     # which the vehicle's own body axes match only as far as its heading does (the paper
     # vehicle's heading wanders by tens of degrees); each position step expresses them in the
@@ -343,7 +356,18 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
                                         f"(limit {diverge_error_m:g} m)", result(len(rec["t"])) if rec["t"] else None)
         npos = pos_noise(t, dt_pos)
         try:
-            cmd = ploop.update(ref.p, ref.v, ref.a, ref.yaw, p, v, dt_pos, accel_offset=npos, q=x[6:10])
+            if lag is None:
+                cmd = ploop.update(ref.p, ref.v, ref.a, ref.yaw, p, v, dt_pos, accel_offset=npos,
+                                   q=x[6:10])
+            else:
+                lag.observe(tuple(x[6:10]), dt_pos)
+                pp, vp = lag.predict(tuple(p), tuple(v), 0.0, dt_pos)
+                rp, rv, ra = lag.reference(tuple(ref.p.tolist()), tuple(ref.v.tolist()),
+                                           tuple(ref.a.tolist()), None if jerk_f is None else jerk_f(t))
+                cmd = ploop.update(rp, rv, ra, ref.yaw, pp, vp, dt_pos, accel_offset=npos, q=x[6:10])
+                lag.commanded(cmd.accel_f, cmd.q_d_f, dt_pos)
+                lag_tau.append(lag.tau_s)
+                lag_h.append(lag.horizon_s)
         except ValueError as e:  # non-finite state from the model
             raise SimulationDiverged(t, str(e), result(len(rec["t"])) if rec["t"] else None) from None
         wind = wind_force(t, dt_pos)

@@ -1,4 +1,5 @@
-"""Reference trajectories with analytic position, velocity and acceleration in NED: the paper's
+"""Reference trajectories with analytic position, velocity and acceleration
+(and jerk: ``jerk_f``) in NED: the paper's
 eq. 21 spiral and friends (circle, figure-8, hover).
 
 Eq. 21, in the paper's z-up earth frame::
@@ -91,6 +92,13 @@ class Trajectory(Protocol):
 
 
 # -- the smooth ramp of the motion's time ---------------------------------------------------------
+def ramped_jerk_time(t_s: float, ramp_s: float) -> float:
+    """d3tau/dt3 of :func:`ramped_time` (0 outside the ramp)."""
+    if ramp_s <= 0.0 or t_s >= ramp_s or t_s <= 0.0:
+        return 0.0
+    return (6.0 - 12.0 * t_s / ramp_s) / (ramp_s * ramp_s)
+
+
 def ramped_time(t_s: float, ramp_s: float) -> tuple[float, float, float]:
     """(tau, dtau/dt, d2tau/dt2): ``tau = t`` for ramp_s = 0; otherwise dtau/dt rises from 0 to 1
     over ``ramp_s`` as the smoothstep 3u^2 - 2u^3 (u = t / ramp_s), so tau is C2 and the motion
@@ -143,6 +151,24 @@ class _Base:
         yaw, yaw_rate = self._yaw(sg[0] * dp[0], sg[1] * dp[1], sg[0] * ddp[0], sg[1] * ddp[1], td)
         return pos, vel, acc, yaw, yaw_rate
 
+    def jerk_f(self, t_s: float) -> tuple[float, float, float]:
+        """The reference's jerk (m/s^3, NED) at ``t_s``, analytic through the ramp (``tau`` the
+        motion's time): ``d3p/dt3 = p3 tau1^3 + 3 p2 tau1 tau2 + p1 tau3`` (``pN``, ``tauN``: the
+        N-th derivatives)."""
+        t = float(t_s)
+        if not math.isfinite(t):
+            raise ValueError(f"jerk_f: t_s must be finite, got {t_s!r}")
+        tau, td, tdd = ramped_time(t, self.ramp_s)
+        tddd = ramped_jerk_time(t, self.ramp_s)
+        d1, d2, d3 = self._local3(tau)
+        sg = self._sign
+        k3, k2 = td * td * td, 3.0 * td * tdd
+        return tuple(sg[i] * (d3[i] * k3 + d2[i] * k2 + d1[i] * tddd) + 0.0 for i in range(3))
+
+    def _local3(self, tau: float):
+        """(dp/dtau, d2p/dtau2, d3p/dtau3) as 3-tuples in ``frame``."""
+        raise NotImplementedError
+
     def _yaw(self, tn: float, te: float, dtn: float, dte: float, td: float) -> tuple[float, float]:
         """Heading from the path's tangent (tn, te) = dp/dtau (NED north, east) and its derivative
         d2p/dtau2; the velocity is that tangent times dtau/dt >= 0, so the heading is the same and
@@ -186,6 +212,13 @@ class Spiral(_Base):
                 (-r * w * s, r * w * c, self.climb_rate_m_s),
                 (-r * w * w * c, -r * w * w * s, 0.0))
 
+    def _local3(self, tau: float):
+        r, w = self.radius_m, self.omega_rad_s
+        th = w * tau + self.phase_rad
+        c, s = math.cos(th), math.sin(th)
+        return ((-r * w * s, r * w * c, self.climb_rate_m_s), (-r * w * w * c, -r * w * w * s, 0.0),
+                (r * w ** 3 * s, -r * w ** 3 * c, 0.0))
+
 
 class Figure8(_Base):
     """Lemniscate of Gerono: ``x = cx + ax sin(th)``, ``y = cy + ay sin(2 th)``, z constant."""
@@ -210,6 +243,15 @@ class Figure8(_Base):
                 (ax * w * c1, 2.0 * ay * w * c2, 0.0),
                 (-ax * w * w * s1, -4.0 * ay * w * w * s2, 0.0))
 
+    def _local3(self, tau: float):
+        ax, ay = self.amplitude_m
+        w = self.omega_rad_s
+        th = w * tau + self.phase_rad
+        s1, c1 = math.sin(th), math.cos(th)
+        s2, c2 = math.sin(2.0 * th), math.cos(2.0 * th)
+        return ((ax * w * c1, 2.0 * ay * w * c2, 0.0), (-ax * w * w * s1, -4.0 * ay * w * w * s2, 0.0),
+                (-ax * w ** 3 * c1, -8.0 * ay * w ** 3 * c2, 0.0))
+
 
 class Hover(_Base):
     """Hold one position."""
@@ -221,6 +263,9 @@ class Hover(_Base):
 
     def _local(self, tau: float):
         return self.position_m, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+
+    def _local3(self, tau: float):
+        return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
 
 
 # -- build from a trajectory-file mapping ---------------------------------------------------------

@@ -66,6 +66,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="attitude: the companion's controller flies (quaternion + thrust); "
                         "position: the autopilot's own position controller is given the "
                         "trajectory's p, v, a (the baseline of `companion bench fly`)")
+    p.add_argument("--lag-compensation", choices=("on", "off"), default=None,
+                   help="predict and lead the autopilot's attitude lag "
+                        "[companion.yaml: outer_loop.lag_compensation.enabled]")
     p.add_argument("--scenario", default=None, metavar="NAME|FILE",
                    help="bundled plant's scenario [companion.yaml: connection.plant_scenario]")
     p.add_argument("--json", action="store_true",
@@ -279,6 +282,8 @@ def prepare(args) -> Prepared:
     cfg.origin = data["origin"]
     cfg.setpoints = getattr(args, "setpoints", "attitude") or "attitude"
     cfg.attempt_marker = attempt_marker_path(args)
+    cfg.lag_compensation = st.lag_compensation(data, getattr(args, "lag_compensation", None),
+                                               setup.settings_file)
     hover_guess = setup.vehicle.hover_thrust_norm if cfg.hover_thrust_norm is None else cfg.hover_thrust_norm
     gains_file = config.resolve_preset("gains", setup.controller_name)
     try:
@@ -367,7 +372,8 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
     data = setup.settings_data
     simulated = not setup.connect_url
     say = say or _sayer()
-    log = FlightLog(pr.log_root, FlightService.csv_columns(pr.term_names))
+    lag = cfg.lag_compensation
+    log = FlightLog(pr.log_root, FlightService.csv_columns(pr.term_names, lag is not None))
     say(f"flight log: {log.dir}")
     plant = None
     started = time.time()
@@ -429,6 +435,7 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
                "hover_thrust_norm": hover, "loop": stats, "simulated": simulated,
                "connect": cfg.connect_url, "vehicle": setup.vehicle_name,
                "inner_loop": cfg.inner_loop, "setpoints": cfg.setpoints,
+               "lag_compensation": lag is not None, "lag_tau_s": lag.tau_s if lag else None,
                "wall_s": round(time.time() - started, 2)}
     log.write_json("summary.json", summary)
     return summary

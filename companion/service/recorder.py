@@ -86,11 +86,12 @@ def _term(name: str):
     return get
 
 
-def columns(term_names: tuple[str, ...]) -> "ColumnList":
+def columns(term_names: tuple[str, ...], lag: bool = False) -> "ColumnList":
     """The flight log's columns. ``t_s``: trajectory time while tracking (nan otherwise, so that
     ``companion report`` and the metrics see the tracking part only); ``t_phase_s``: time in the
     phase's own reference (negative during the transition); ``t_loop_s``: control-grid time since
-    the loop started; ``q_d_*``: the attitude the setpoint steers to after the tilt gate."""
+    the loop started; ``q_d_*``: the attitude the setpoint steers to after the tilt gate. With
+    ``lag`` (the lag compensation on), its prediction horizon, lag time constant and lead."""
     cols = [
         Column(("t_s",), lambda r: (r.info.t if r.tracking else math.nan,)),
         Column(("t_phase_s",), lambda r: (r.info.t,)),
@@ -124,6 +125,9 @@ def columns(term_names: tuple[str, ...]) -> "ColumnList":
         Column(("thrust_limited",), lambda r: (int(r.setp.thrust_limited),)),
         Column(("saturated",), lambda r: (int(bool(_cmd(r, "saturated", False))),)),
     ]
+    if lag:
+        cols.append(Column(("lag_horizon_s", "lag_tau_s", "lag_lead_x_m_s2", "lag_lead_y_m_s2",
+                            "lag_lead_z_m_s2"), lambda r: r.info.lag))
     return ColumnList(cols)
 
 
@@ -156,10 +160,11 @@ class Recorder:
     """Events and rows of one flight into a :class:`companion.service.flightlog.FlightLog`-shaped
     log (``None``: nothing is written). A writer that fails once is turned off, never raised."""
 
-    def __init__(self, log, term_names: tuple[str, ...], say: Callable[[str], None]):
+    def __init__(self, log, term_names: tuple[str, ...], say: Callable[[str], None],
+                 lag: bool = False):
         self.log = log
         self.say = say
-        self.columns = columns(term_names)
+        self.columns = columns(term_names, lag)
         self.events_on = log is not None
         self.rows_on = log is not None
 

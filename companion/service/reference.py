@@ -36,6 +36,7 @@ class FlightReference:
         self.transition: QuinticTransition | None = None
         self.phase_start_k = 0             # grid step the present phase began at
         self.track_start_k: int | None = None
+        self.with_jerk = False             # Reference.j too (the lag compensation's lead)
 
     def sample(self, t_s: float):
         """The trajectory at ``t_s``: (p, v, a, yaw) NED, shifted to the take-off point."""
@@ -58,6 +59,16 @@ class FlightReference:
             h0, h1, h2 = self.home.tolist()
             p = (p[0] + h0, p[1] + h1, p[2] + h2)
         return p, v, a, float(yaw)
+
+    def jerk_f(self, t_s: float) -> tuple[float, float, float]:
+        """The trajectory's jerk at ``t_s`` (its own ``jerk_f``, else a central difference of
+        its acceleration over 1 ms)."""
+        fast = getattr(self.trajectory, "jerk_f", None)
+        if fast is not None:
+            return fast(t_s)
+        a1 = np.asarray(self.trajectory.sample(t_s + 5e-4).a, dtype=float)
+        a0 = np.asarray(self.trajectory.sample(t_s - 5e-4).a, dtype=float)
+        return tuple(((a1 - a0) / 1e-3).tolist())
 
     def hold(self, p, yaw: float) -> None:
         self.hold_p = np.array(p, dtype=float)
@@ -86,11 +97,12 @@ class FlightReference:
         if state is State.TRANSITION:
             t = (k - self.phase_start_k) * self.step_s
             p, v, a, yaw = self.transition.sample_f(t)
-            return Reference(p, v, a, yaw, t - self.transition.duration_s)
+            j = self.transition.jerk_f(t) if self.with_jerk else None
+            return Reference(p, v, a, yaw, t - self.transition.duration_s, j)
         if state is State.TRACKING:
             t = self.traj_time(k)
             p, v, a, yaw = self.sample_f(t)
-            return Reference(p, v, a, yaw, t)
+            return Reference(p, v, a, yaw, t, self.jerk_f(t) if self.with_jerk else None)
         if state is State.END_HOLD:
             return Reference(self.hold_p, _ZERO, _ZERO, self.hold_yaw, self.traj_time(k))
         return Reference(self.hold_p, _ZERO, _ZERO, self.hold_yaw, math.nan)

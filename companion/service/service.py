@@ -83,15 +83,17 @@ class FlightService(Sequencer, FailsafeActions):
         self.notifier = notifier or SdNotifier({})
         self.say = say or (lambda text: None)
         self.term_names = term_names
+        lag = settings.lag_compensation
         self.control = ControlStep(position_loop, mass_kg, g, settings.limits,
                                    setpoints=settings.setpoints, inner_loop=settings.inner_loop,
-                                   attitude_loop=attitude_loop)
+                                   attitude_loop=attitude_loop, lag=lag)
         self.telemetry = Telemetry(settings.hover_filter_tau_s)
         self.refs = FlightReference(trajectory, settings.step_s, settings.duration_s, settings.origin)
+        self.refs.with_jerk = lag is not None
         self.machine = FlightMachine(listener=self._entered)
         self.owner = Ownership(getattr(link, "autopilot", "px4"))
         self.marker = AttemptMarker(settings.attempt_marker)
-        self.recorder = rec.Recorder(log, term_names, self.say)
+        self.recorder = rec.Recorder(log, term_names, self.say, lag=lag is not None)
         self.stats = StepStats()
         self.failsafes: list[dict] = []
         self.verdict: Verdict | None = None   # the failsafe being handled (the first one raised)
@@ -122,8 +124,8 @@ class FlightService(Sequencer, FailsafeActions):
         return self.refs.home
 
     @staticmethod
-    def csv_columns(term_names: tuple[str, ...]) -> list[str]:
-        return rec.header(rec.columns(term_names))
+    def csv_columns(term_names: tuple[str, ...], lag: bool = False) -> list[str]:
+        return rec.header(rec.columns(term_names, lag))
 
     def _entered(self, old: State, event: Event, new: State) -> None:
         """After each transition of the machine: the entry actions, then wake who waits."""
@@ -239,7 +241,7 @@ class FlightService(Sequencer, FailsafeActions):
         return self.control.level(self.refs.hold_yaw, self._hover_norm())[0]
 
     # ------------------------------------------------------------------ one control step
-    def _control_step(self):
+    def _control_step(self, now_s: float = math.nan):
         """The state's reference, and the control step on it. Raises on what must not be sent."""
         state = self.machine.state
         if state in LEVEL:
@@ -248,7 +250,9 @@ class FlightService(Sequencer, FailsafeActions):
         if due is not None:
             self.machine.fire(due)
         ref = self.refs.at(self.machine.state, self._grid_k)
-        return self.control.compute(self.snap, ref, self._hover_norm(), self.cfg.step_s)
+        rx = self.snap.position_rx_s
+        return self.control.compute(self.snap, ref, self._hover_norm(), self.cfg.step_s,
+                                    now_s - rx if rx is not None else math.nan)
 
     def _update_hover(self, setp) -> None:
         """Fuse the vertical response (only while the autopilot flies our thrust)."""
@@ -311,7 +315,7 @@ class FlightService(Sequencer, FailsafeActions):
         if self.verdict is None and not self._check_link(now_s):
             return
         try:
-            setp, info = self._control_step()
+            setp, info = self._control_step(now_s)
         except Exception as exc:          # non-finite values or a bug in a step: never send it
             kind = Failsafe.NON_FINITE if isinstance(exc, NonFiniteError) else Failsafe.LOOP_EXCEPTION
             if self.verdict is None:

@@ -16,6 +16,36 @@ from companion.service.failsafe import FailsafeConfig
 
 DEFAULT_PATH = CONFIG_DIR / "companion.yaml"
 
+#: ``outer_loop.lag_compensation`` (companion.core.lag_compensation: the autopilot's attitude lag)
+LAG_COMPENSATION: dict = {
+    "enabled": Field(bool, default=False, doc="predict, lead and (optionally) identify the "
+                                              "autopilot's attitude lag (--lag-compensation)"),
+    "attitude_tau_s": Field(float, min=0.01, max=2.0, default=0.25,
+                            doc="first-order time constant of the autopilot's attitude response "
+                                "(the value used until identified, and without identify)"),
+    "identify": Field(bool, default=False,
+                      doc="identify the time constant on line from commanded against measured tilt"),
+    "predict": Field(bool, default=True, doc="predict p, v to when the setpoint takes effect"),
+    "lead": Field(bool, default=True, doc="feed-forward a_ref + tau * jerk_ref"),
+    "tau_min_s": Field(float, min=0.01, max=1.0, default=0.05, doc="identification's lower bound"),
+    "tau_max_s": Field(float, min=0.05, max=2.0, default=0.6, doc="identification's upper bound"),
+    "identify_window_s": Field(float, min=1.0, max=120.0, default=10.0,
+                               doc="forgetting time of the identification"),
+    "tau_rate": Field(float, min=0.0, max=1.0, default=0.05,
+                      doc="fastest change of the identified time constant, s per s"),
+    "min_excitation_deg": Field(float, min=0.0, max=20.0, default=1.0,
+                                doc="identify only while the command leads the vehicle by this "
+                                    "much (rms tilt)"),
+    "delay_s": Field(float, min=0.0, max=0.5, default=0.0,
+                     doc="prediction horizon beyond the telemetry age and horizon_tau * tau"),
+    "horizon_tau": Field(float, min=0.0, max=2.0, default=1.0,
+                         doc="share of tau in the prediction horizon"),
+    "accel_blend_s": Field(float, min=0.05, max=10.0, default=0.5,
+                           doc="below 1 / this the measured acceleration, above it the lag model's"),
+    "rate_filter_s": Field(float, min=0.0, max=0.5, default=0.0,
+                           doc="low-pass on the velocity of the error rate (0: none)"),
+}
+
 SCHEMA: dict = {
     "connection": {
         "url": Field(str, default="", doc="MAVSDK address of the autopilot (udpin://HOST:PORT, "
@@ -102,6 +132,9 @@ SCHEMA: dict = {
             doc="ArduPilot: refuse to fly if GUID_TIMEOUT (how long ArduCopter keeps flying the "
                 "last setpoint after setpoints stop) is longer than this"),
     },
+    "outer_loop": {
+        "lag_compensation": LAG_COMPENSATION,
+    },
     "log": {
         "dir": Field(str, default="logs/flights",
                      doc="flight log root (relative paths: to the working directory)"),
@@ -152,6 +185,27 @@ def service_settings(data: dict, *, connect_url: str, duration_s: float | None =
         estimate_timeout_s=fl["estimate_timeout_s"],
         duration_s=duration_s,
     )
+
+
+def lag_compensation(data: dict, switch: str | None = None, file: str = "companion.yaml"):
+    """A :class:`~companion.core.lag_compensation.LagCompensation` from the checked
+    ``outer_loop.lag_compensation`` (``switch`` "on" / "off": the command line's override), or None
+    when it is off. ConfigError when the bounds are out of order."""
+    from companion.config import ConfigError
+    from companion.core.lag_compensation import LagCompensation
+
+    lc = dict(data["outer_loop"]["lag_compensation"])
+    if not (switch == "on" or (switch is None and lc.pop("enabled"))):
+        return None
+    lc.pop("enabled", None)
+    key = "outer_loop.lag_compensation."
+    if not lc["tau_min_s"] < lc["tau_max_s"]:
+        raise ConfigError(file, key + "tau_min_s", f"less than tau_max_s ({lc['tau_max_s']})",
+                          lc["tau_min_s"])
+    if not lc["tau_min_s"] <= lc["attitude_tau_s"] <= lc["tau_max_s"]:
+        raise ConfigError(file, key + "attitude_tau_s", f"in [tau_min_s, tau_max_s] "
+                          f"([{lc['tau_min_s']}, {lc['tau_max_s']}])", lc["attitude_tau_s"])
+    return LagCompensation(lc.pop("attitude_tau_s"), **lc)
 
 
 def describe() -> list[str]:

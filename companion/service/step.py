@@ -15,6 +15,11 @@ service calls and that ``companion bench step`` and ``companion replay`` are to 
 5. the setpoint gates (:mod:`companion.service.setpoint`): finite, tilt and thrust (and rate)
    limits, always on.
 
+With ``lag`` (a :class:`companion.core.lag_compensation.LagCompensation`), 2 sees the state
+predicted to when the setpoint takes effect and the feed-forward led by ``tau`` times the
+reference's jerk, and the lag model is told what was commanded (without it, the step is the same
+to the last bit as before the option existed).
+
 ``--setpoints position`` skips 2-5: the reference goes to the autopilot's own position loop.
 No asyncio and no clock: time comes in as ``dt_s``. Raises on what must not be sent.
 """
@@ -33,13 +38,15 @@ from companion.service.failsafe import Failsafe, Verdict, check_finite
 class Reference:
     """The phase's reference: NED position, velocity, acceleration (3 floats each: tuples on the
     flight's path, or arrays) and yaw, and its time ``t`` (trajectory time while tracking,
-    negative during the transition, nan while holding)."""
+    negative during the transition, nan while holding); ``j``: its jerk (3 floats) where the
+    lag compensation's lead asks for it, else None."""
 
     p: tuple | np.ndarray
     v: tuple | np.ndarray
     a: tuple | np.ndarray
     yaw: float
     t: float
+    j: tuple | None = None
 
 
 @dataclass(frozen=True)
@@ -54,6 +61,7 @@ class StepInfo:
     command: object | None = None            # companion.core.position_loop.PositionCommand
     q_target: tuple | np.ndarray = (math.nan,) * 4
     thrust_norm_raw: float = math.nan
+    lag: tuple = (math.nan,) * 5             # horizon_s, tau_s, lead x, y, z (m/s^2)
 
     @property
     def q_d(self) -> np.ndarray | None:
@@ -77,12 +85,17 @@ def _finite(*arrays) -> bool:
     return True
 
 
+def _f3(x):
+    return x.tolist() if type(x) is np.ndarray else tuple(x)
+
+
 class ControlStep:
     """One control step (see the module's docstring); ``position_loop`` and ``attitude_loop`` are
     the core's loops, stepped here and nowhere else during a flight."""
 
     def __init__(self, position_loop, mass_kg: float, g: float, limits: sp.Limits, *,
-                 setpoints: str = "attitude", inner_loop: str = "autopilot", attitude_loop=None):
+                 setpoints: str = "attitude", inner_loop: str = "autopilot", attitude_loop=None,
+                 lag=None):
         self.position_loop = position_loop
         self.attitude_loop = attitude_loop
         self.mass_kg = float(mass_kg)
@@ -90,10 +103,13 @@ class ControlStep:
         self.limits = limits
         self.setpoints = setpoints
         self.rates = inner_loop == "companion" and attitude_loop is not None
+        self.lag = lag                     # LagCompensation or None
 
     def reset(self) -> None:
         """Fresh controller memories (the stream starts)."""
         self.position_loop.reset()
+        if self.lag is not None:
+            self.lag.reset()
         if self.attitude_loop is not None:
             self.attitude_loop.reset()
 
@@ -103,10 +119,11 @@ class ControlStep:
         setp = sp.make_attitude_setpoint(sp.level(yaw), hover_norm, self.limits)
         return setp, StepInfo(q_target=setp.q)
 
-    def compute(self, snap, ref: Reference, hover_norm: float, dt_s: float):
+    def compute(self, snap, ref: Reference, hover_norm: float, dt_s: float, age_s: float = math.nan):
         """The setpoint for ``ref`` from the telemetry in ``snap`` (``p``, ``v``, ``q``, ``omega``),
         and its :class:`StepInfo`. Raises :class:`~companion.service.setpoint.UnsafeSetpoint`
-        (a :class:`~companion.core.errors.NonFiniteError` for NaN/inf) for what must not be sent."""
+        (a :class:`~companion.core.errors.NonFiniteError` for NaN/inf) for what must not be sent.
+        ``age_s``: the position message's age (the lag compensation's prediction)."""
         if not _finite(snap.p, snap.v, snap.q, snap.omega) or not 0.5 < math.hypot(*snap.q) < 2.0:
             bad = check_finite(position=snap.p, velocity=snap.v, attitude=snap.q,
                                angular_velocity=snap.omega)
@@ -123,7 +140,15 @@ class ControlStep:
         # its vertical priority at the top) is the same as the normalised gate's
         scale_n = weight / hover_norm                      # newtons per unit of thrust_norm
         self.position_loop.set_thrust_limits(lim.thrust_min_norm * scale_n, lim.thrust_max_norm * scale_n)
-        cmd = self.position_loop.update(ref.p, ref.v, ref.a, ref.yaw, snap.p, snap.v, dt_s)
+        lag = self.lag
+        if lag is None:
+            cmd = self.position_loop.update(ref.p, ref.v, ref.a, ref.yaw, snap.p, snap.v, dt_s)
+        else:
+            if math.isfinite(ref.t):         # the autopilot follows the stream: identify
+                lag.observe(sp.unit4(snap.q), dt_s)
+            p, v = lag.predict(_f3(snap.p), _f3(snap.v), age_s, dt_s)
+            rp, rv, ra = lag.reference(_f3(ref.p), _f3(ref.v), _f3(ref.a), ref.j)
+            cmd = self.position_loop.update(rp, rv, ra, ref.yaw, p, v, dt_s)
         # |f| = thrust / m: the mass cancels in the normalised thrust
         thrust_norm = hover_norm * cmd.thrust_n / weight
         if self.rates:
@@ -136,5 +161,10 @@ class ControlStep:
         else:
             setp = sp.make_attitude_setpoint(cmd.q_d_f, thrust_norm, lim)
             q_target = setp.q
+        if lag is None:
+            return setp, StepInfo(reference=ref, command=cmd, q_target=q_target,
+                                  thrust_norm_raw=thrust_norm)
+        lag.commanded(cmd.accel_f, q_target, dt_s)
         return setp, StepInfo(reference=ref, command=cmd, q_target=q_target,
-                              thrust_norm_raw=thrust_norm)
+                              thrust_norm_raw=thrust_norm,
+                              lag=(lag.horizon_s, lag.tau_s, *lag.lead_f))

@@ -73,6 +73,16 @@ class QuinticTransition:
         u = s / self.duration_s
         return tuple(p), tuple(v), tuple(a), _wrap(self.yaw0 + self.dyaw * (3 * u * u - 2 * u ** 3))
 
+    def jerk_f(self, t_s: float) -> tuple[float, float, float]:
+        """The quintic's jerk (m/s^3) at ``t_s`` (0 outside the transition: the reference is held)."""
+        s = float(t_s)
+        if not 0.0 <= s <= self.duration_s:
+            return (0.0, 0.0, 0.0)
+        cs = self.__dict__.get("_c_f")
+        if cs is None:
+            cs = self._c_f = tuple(zip(*self._c.tolist()))
+        return tuple(6 * c3 + s * (24 * c4 + s * 60 * c5) for _, _, _, c3, c4, c5 in cs)
+
     def sample(self, t_s: float) -> TransitionPoint:
         s = min(max(float(t_s), 0.0), self.duration_s)
         c = self._c

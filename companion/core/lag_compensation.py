@@ -1,0 +1,309 @@
+"""Lag compensation for Fig. 2's outer loop when the inner (attitude) loop is the autopilot's.
+
+The paper's dual loop (Fig. 2) assumes the wanted attitude ``q_d`` of the outer loop is realised
+at once, so that the thrust vector of eq. 7, ``m a = R(q) [0, 0, -u1] + m g e_z - K v``, is the one
+the outer loop asked for. A real autopilot follows ``q_d`` with a lag (PX4 SITL SIH: roll / pitch
+steps rise in about 0.3 s; on the spiral the measured tilt is the commanded one through a first-
+order lag of about 0.25 s), and the telemetry the loop reads is some milliseconds old. This module
+extends eq. 7 with that lag on the commanded acceleration ``a_c`` (what ``q_d`` and ``u1`` ask
+for):
+
+``a(s) = a_c / (1 + tau s)``  (per NED axis; ``a`` the acceleration the vehicle gets)
+
+and gives the outer loop three corrections, each switchable:
+
+1. **Identification** of ``tau`` from commanded against measured attitude (output error): a bank
+   of first-order models ``y_i' = (u - y_i) / tau_i`` on the commanded body z axis ``u`` (its NED
+   x and y components: the tilt vector), each scored by the exponentially weighted mean square of
+   ``y_i - y`` against the measured body z axis ``y`` (window ``identify_window_s``); the best
+   candidate (parabolic interpolation in ``log tau``) is the estimate. It is used only while the
+   command moves enough to tell (``E_0``, the error of the lag-free model, above
+   ``min_excitation_deg`` squared, and the best candidate explaining at least a fifth of it); the
+   estimate moves towards it at most ``tau_rate`` seconds per second, within ``[tau_min_s,
+   tau_max_s]``. Until then (and without ``identify``) ``tau`` is the configured value.
+2. **Prediction** of the state (p, v) to when the setpoint takes effect, ``h = age + delay_s +
+   horizon_tau * tau`` ahead (``age``: the measured age of the position message). Over the horizon
+   the acceleration is the one now, ``a_0``, plus what the commands already sent still have to
+   bring, ``(a_c - a_m)(1 - exp(-s / tau))`` (``a_m``: the lag model's response to the commands):
+
+   ``v(h) = v + a_0 h + (a_c - a_m) G_1(h)``,  ``G_1(h) = h - tau (1 - exp(-h / tau))``
+   ``p(h) = p + v h + a_0 h^2 / 2 + (a_c - a_m) G_2(h)``,
+   ``G_2(h) = h^2 / 2 - tau h + tau^2 (1 - exp(-h / tau))``
+
+   exact for a constant acceleration (``a_c = a_m``). The reference is taken to the same
+   instant, ``p_r + v_r h + a_r h^2 / 2 + j_r h^3 / 6``, ``v_r + a_r h + j_r h^2 / 2`` (the error
+   is the one the setpoint will meet, not the present one plus the distance flown meanwhile).
+   ``a_0`` is a complementary estimate: the
+   lag model's acceleration at high frequency, the measured one (the derivative of the telemetry
+   velocity) at low frequency, ``a_0 = (1 - F) a_m + s F v`` with ``F = 1 / (1 + T_b s)``
+   (``accel_blend_s``): no differentiated noise passes, and a force the model does not know (drag,
+   wind) still shows in ``a_0`` after ``T_b``.
+3. **Lead** on the feed-forward: ``a_ref + tau j_ref`` (``j_ref`` the trajectory's jerk), the
+   inverse of the lag to first order, so that the acceleration realised is ``a_ref``. With the
+   prediction the feed-forward is the reference's at the horizon, ``a_ref + h j_ref`` (the same
+   lead, with the telemetry age and ``delay_s`` in it); ``lead`` off keeps ``a_ref``.
+
+Optionally (``rate_filter_s > 0``) the velocity the error rate is made of is low-passed (first
+order), for the jitter the S-plane term and the derivative make of a noisy velocity.
+
+Plain floats on the per-step path (no arrays); time comes in as ``dt_s``. Pure: math only.
+"""
+from __future__ import annotations
+
+import math
+
+from companion.core.errors import ParameterError
+
+#: candidates of the identification bank (geometric between tau_min_s and tau_max_s)
+N_CANDIDATES = 9
+
+
+def _num(name: str, v, lo: float, hi: float, lo_open: bool = False) -> float:
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    ok = ok and (v > lo if lo_open else v >= lo) and v <= hi
+    if not ok:
+        raise ParameterError(name, f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}]", v)
+    return float(v)
+
+
+def horizon_gains(h: float, tau: float) -> tuple[float, float]:
+    """``(G_1(h), G_2(h))`` of the prediction (module docstring) for a lag ``tau`` (s)."""
+    if tau <= 0.0:
+        return h, 0.5 * h * h
+    x = h / tau
+    # 1 - exp(-x) without cancellation for small x
+    one_minus = -math.expm1(-x)
+    g1 = h - tau * one_minus
+    g2 = 0.5 * h * h - tau * h + tau * tau * one_minus
+    if x < 1e-3:                     # the series: G_1 = h^2 / (2 tau), G_2 = h^3 / (6 tau)
+        g1, g2 = h * x * 0.5, h * h * x / 6.0
+    return g1, g2
+
+
+def predict_state(p, v, a0, a_gap, h: float, tau: float):
+    """State ``h`` seconds ahead (module docstring): ``p``, ``v``, ``a0`` (the acceleration now)
+    and ``a_gap = a_c - a_m`` are 3-tuples of floats; returns ``(p_h, v_h)`` as 3-tuples."""
+    g1, g2 = horizon_gains(h, tau)
+    hh = 0.5 * h * h
+    return ((p[0] + v[0] * h + a0[0] * hh + a_gap[0] * g2,
+             p[1] + v[1] * h + a0[1] * hh + a_gap[1] * g2,
+             p[2] + v[2] * h + a0[2] * hh + a_gap[2] * g2),
+            (v[0] + a0[0] * h + a_gap[0] * g1,
+             v[1] + a0[1] * h + a_gap[1] * g1,
+             v[2] + a0[2] * h + a_gap[2] * g1))
+
+
+def body_z_xy(q) -> tuple[float, float]:
+    """NED x and y components of the body z axis of the attitude ``q`` (w, x, y, z; body -> NED):
+    the tilt vector the identification compares (unit quaternion assumed)."""
+    w, x, y, z = q
+    return 2.0 * (x * z + w * y), 2.0 * (y * z - w * x)
+
+
+class LagIdentifier:
+    """Output-error identification of a first-order lag from commanded against measured tilt
+    (module docstring, 1). ``update(u, y, dt_s)`` takes the commanded and measured tilt vectors
+    (2-tuples); ``tau_s`` is the estimate (``tau0_s`` until identified)."""
+
+    def __init__(self, tau0_s: float, tau_min_s: float, tau_max_s: float, window_s: float,
+                 tau_rate: float, min_excitation_deg: float):
+        self.tau0_s = float(tau0_s)
+        self.tau_min_s, self.tau_max_s = float(tau_min_s), float(tau_max_s)
+        self.window_s = float(window_s)
+        self.tau_rate = float(tau_rate)
+        self.e0_min = math.radians(min_excitation_deg) ** 2
+        r = (self.tau_max_s / self.tau_min_s) ** (1.0 / (N_CANDIDATES - 1))
+        self.candidates = tuple(self.tau_min_s * r ** i for i in range(N_CANDIDATES - 1)) + (self.tau_max_s,)
+        self._dt = None
+        self.reset()
+
+    def reset(self) -> None:
+        self.tau_s = self.tau0_s
+        self.identified = False
+        self.target_s = math.nan
+        self._yx = [math.nan] * N_CANDIDATES
+        self._yy = [math.nan] * N_CANDIDATES
+        self._err = [0.0] * N_CANDIDATES
+        self._e0 = 0.0
+        self._weight = 0.0          # the sum of the forgetting weights so far (warm-up)
+
+    def _coeffs(self, dt_s: float) -> None:
+        self._dt = dt_s
+        self._alpha = tuple(-math.expm1(-dt_s / t) for t in self.candidates)
+        self._forget = math.exp(-dt_s / self.window_s)
+
+    def update(self, u, y, dt_s: float) -> float:
+        """One step; returns the estimate ``tau_s``."""
+        if dt_s != self._dt:
+            self._coeffs(dt_s)
+        ux, uy = u
+        mx, my = y
+        if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(mx) and math.isfinite(my)):
+            return self.tau_s
+        yx, yy, err = self._yx, self._yy, self._err
+        lam = self._forget
+        keep = 1.0 - lam
+        if yx[0] != yx[0]:                      # first sample: the models start at the measurement
+            for i in range(N_CANDIDATES):
+                yx[i], yy[i] = mx, my
+        for i, a in enumerate(self._alpha):
+            xi = yx[i] + a * (ux - yx[i])
+            yi = yy[i] + a * (uy - yy[i])
+            yx[i], yy[i] = xi, yi
+            dx, dy = xi - mx, yi - my
+            err[i] = lam * err[i] + keep * (dx * dx + dy * dy)
+        dx, dy = ux - mx, uy - my
+        self._e0 = lam * self._e0 + keep * (dx * dx + dy * dy)
+        self._weight = lam * self._weight + keep
+        if self._weight > 0.5:                  # half a window of data at least
+            self._estimate(dt_s)
+        return self.tau_s
+
+    def _estimate(self, dt_s: float) -> None:
+        err = self._err
+        i = min(range(N_CANDIDATES), key=err.__getitem__)
+        e0 = self._e0 / self._weight
+        best = err[i] / self._weight
+        if not (e0 > self.e0_min and best < 0.8 * e0):
+            return                                  # the command does not move enough to tell
+        c = self.candidates
+        if 0 < i < N_CANDIDATES - 1:                # parabola through three points in log tau
+            l0, l1, l2 = math.log(c[i - 1]), math.log(c[i]), math.log(c[i + 1])
+            e_a, e_b, e_c = err[i - 1], err[i], err[i + 1]
+            den = e_a - 2.0 * e_b + e_c
+            shift = 0.5 * (e_a - e_c) / den if den > 0.0 else 0.0
+            target = math.exp(l1 + max(-1.0, min(1.0, shift)) * 0.5 * (l2 - l0))
+        else:
+            target = c[i]
+        self.target_s = target
+        if not self.identified:
+            self.identified = True
+        step = self.tau_rate * dt_s
+        t = self.tau_s + max(-step, min(step, target - self.tau_s))
+        self.tau_s = max(self.tau_min_s, min(self.tau_max_s, t))
+
+
+class LagCompensation:
+    """The three corrections of the module docstring for one flight (or one simulated run).
+
+    Per step, in order: :meth:`observe` (the commanded and measured attitude: identification),
+    :meth:`predict` (the state the controller is to see), :meth:`reference` (the reference at
+    the same instant, and the lead), then
+    :meth:`commanded` with the acceleration asked for and the attitude sent.
+    ``horizon_s``, ``tau_s`` and ``lead_f`` are the last step's values (the flight log's)."""
+
+    def __init__(self, tau_s: float, *, identify: bool = False, predict: bool = True,
+                 lead: bool = True, tau_min_s: float = 0.05, tau_max_s: float = 0.6,
+                 identify_window_s: float = 10.0, tau_rate: float = 0.05,
+                 min_excitation_deg: float = 1.0, delay_s: float = 0.0, horizon_tau: float = 1.0,
+                 accel_blend_s: float = 0.5, rate_filter_s: float = 0.0):
+        self.tau_min_s = _num("tau_min_s", tau_min_s, 0.0, 5.0, lo_open=True)
+        self.tau_max_s = _num("tau_max_s", tau_max_s, self.tau_min_s, 5.0, lo_open=True)
+        self.tau0_s = _num("attitude_tau_s", tau_s, self.tau_min_s, self.tau_max_s)
+        self.identify = bool(identify)
+        self.predict_on = bool(predict)
+        self.lead_on = bool(lead)
+        self.delay_s = _num("delay_s", delay_s, 0.0, 1.0)
+        self.horizon_tau = _num("horizon_tau", horizon_tau, 0.0, 3.0)
+        self.accel_blend_s = _num("accel_blend_s", accel_blend_s, 0.0, 60.0, lo_open=True)
+        self.rate_filter_s = _num("rate_filter_s", rate_filter_s, 0.0, 1.0)
+        self.identifier = LagIdentifier(
+            self.tau0_s, self.tau_min_s, self.tau_max_s,
+            _num("identify_window_s", identify_window_s, 0.0, 600.0, lo_open=True),
+            _num("tau_rate", tau_rate, 0.0, 10.0), _num("min_excitation_deg", min_excitation_deg, 0.0, 45.0))
+        self.reset()
+
+    def reset(self) -> None:
+        """A fresh flight: the lag model at rest, tau back to the configured value."""
+        self.identifier.reset()
+        self._am = [0.0, 0.0, 0.0]          # the lag model's acceleration
+        self._am_lp = [0.0, 0.0, 0.0]       # F a_m
+        self._v_lp: list | None = None      # F v
+        self._v_f: list | None = None       # the rate filter's velocity
+        self._ac = (0.0, 0.0, 0.0)          # the last commanded acceleration
+        self._q_cmd = None                  # the last commanded attitude
+        self.horizon_s = 0.0
+        self.lead_f = (0.0, 0.0, 0.0)
+
+    @property
+    def tau_s(self) -> float:
+        """The lag in use: identified (``identify``) or configured."""
+        return self.identifier.tau_s
+
+    def observe(self, q_meas, dt_s: float) -> None:
+        """The attitude measured now (a unit 4-tuple) against the one commanded last step:
+        identification (only with ``identify``, once a command was given)."""
+        if self.identify and self._q_cmd is not None:
+            self.identifier.update(body_z_xy(self._q_cmd), body_z_xy(q_meas), dt_s)
+
+    def predict(self, p, v, age_s: float, dt_s: float):
+        """``(p, v)`` as the controller is to see them (3-tuples): predicted ``h`` ahead with
+        ``predict``, the velocity low-passed with ``rate_filter_s``. ``age_s``: the position
+        message's age (nan or negative: 0)."""
+        x = dt_s / self.accel_blend_s
+        k = -math.expm1(-x)
+        # s F v on the grid: (v - F v) (e^x - 1) / dt_s, exact for a velocity ramp
+        d_gain = math.expm1(x) / dt_s
+        vlp = self._v_lp
+        if vlp is None:
+            vlp = self._v_lp = list(v)
+        am, alp = self._am, self._am_lp
+        a0 = [0.0, 0.0, 0.0]
+        for i in range(3):
+            vlp[i] += k * (v[i] - vlp[i])
+            alp[i] += k * (am[i] - alp[i])
+            # (1 - F) a_m + s F v, with s F v = (v - F v) / T_b (its discrete form)
+            a0[i] = am[i] - alp[i] + (v[i] - vlp[i]) * d_gain
+        if self.rate_filter_s > 0.0:
+            vf = self._v_f
+            if vf is None:
+                vf = self._v_f = list(v)
+            kf = -math.expm1(-dt_s / self.rate_filter_s)
+            for i in range(3):
+                vf[i] += kf * (v[i] - vf[i])
+            v = (vf[0], vf[1], vf[2])
+        if not self.predict_on:
+            self.horizon_s = 0.0
+            return p, v
+        age = age_s if age_s > 0.0 else 0.0      # nan compares False: 0
+        tau = self.tau_s
+        h = age + self.delay_s + self.horizon_tau * tau
+        self.horizon_s = h
+        ac = self._ac
+        gap = (ac[0] - am[0], ac[1] - am[1], ac[2] - am[2])
+        return predict_state(p, v, a0, gap, h, tau)
+
+    def reference(self, p_ref, v_ref, a_ref, jerk):
+        """The reference the controller is to track, ``(p, v, a)`` (3-tuples; ``jerk`` None:
+        taken as 0): with ``predict``, at the horizon of the last :meth:`predict` (the
+        acceleration only with ``lead``); else ``a_ref + tau j`` with ``lead``."""
+        j = jerk if jerk is not None else (0.0, 0.0, 0.0)
+        if self.predict_on:
+            h = self.horizon_s
+            h2, h3 = 0.5 * h * h, h * h * h / 6.0
+            p_ref = (p_ref[0] + v_ref[0] * h + a_ref[0] * h2 + j[0] * h3,
+                     p_ref[1] + v_ref[1] * h + a_ref[1] * h2 + j[1] * h3,
+                     p_ref[2] + v_ref[2] * h + a_ref[2] * h2 + j[2] * h3)
+            v_ref = (v_ref[0] + a_ref[0] * h + j[0] * h2, v_ref[1] + a_ref[1] * h + j[1] * h2,
+                     v_ref[2] + a_ref[2] * h + j[2] * h2)
+        else:
+            h = self.tau_s
+        if not self.lead_on:
+            self.lead_f = (0.0, 0.0, 0.0)
+            return p_ref, v_ref, a_ref
+        lx, ly, lz = h * j[0], h * j[1], h * j[2]
+        self.lead_f = (lx, ly, lz)
+        return p_ref, v_ref, (a_ref[0] + lx, a_ref[1] + ly, a_ref[2] + lz)
+
+    def commanded(self, accel, q_cmd, dt_s: float) -> None:
+        """The acceleration the loop asked for this step (3 floats; the lag model follows it) and
+        the attitude sent for it (a unit 4-tuple; the identification's input next step)."""
+        self._q_cmd = q_cmd
+        ac = (float(accel[0]), float(accel[1]), float(accel[2]))
+        if not (math.isfinite(ac[0]) and math.isfinite(ac[1]) and math.isfinite(ac[2])):
+            return
+        self._ac = ac
+        a = -math.expm1(-dt_s / self.tau_s)
+        am = self._am
+        for i in range(3):
+            am[i] += a * (ac[i] - am[i])

@@ -1,0 +1,350 @@
+"""The lag compensation of the outer loop (companion/core/lag_compensation.py): the identification
+recovers a known first-order lag, the prediction is exact for a constant acceleration, the lead is
+jerk * tau, its settings are checked like every other key, and the flight step and the simulator
+use it only when it is on."""
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from companion.config import ConfigError
+from companion.core.lag_compensation import (LagCompensation, LagIdentifier, body_z_xy,
+                                             horizon_gains, predict_state)
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _tilted(bx: float, by: float) -> tuple:
+    """A unit quaternion (yaw 0) whose body z axis has NED x, y components (bx, by)."""
+    bz = math.sqrt(max(0.0, 1.0 - bx * bx - by * by))
+    # rotation taking e_z to (bx, by, bz): axis e_z x b, angle acos(bz)
+    ax, ay = -by, bx
+    n = math.hypot(ax, ay)
+    if n < 1e-12:
+        return (1.0, 0.0, 0.0, 0.0)
+    half = 0.5 * math.acos(bz)
+    s = math.sin(half) / n
+    return (math.cos(half), ax * s, ay * s, 0.0)
+
+
+def _lagged_response(tau_s: float, dt: float, n: int, seed: int = 3, noise: float = 0.0):
+    """A commanded tilt vector (sums of sines and steps, a few degrees) and its exact first-order
+    response with time constant ``tau_s``, sampled at ``dt``."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * dt
+    u = np.stack([0.08 * np.sin(0.9 * t) + 0.04 * np.sin(4.1 * t) + 0.05 * np.sign(np.sin(0.37 * t + 0.3)),
+                  0.07 * np.cos(1.3 * t) + 0.04 * np.cos(3.3 * t) + 0.04 * np.sign(np.sin(0.23 * t))],
+                 axis=1)
+    y = np.zeros_like(u)
+    a = -math.expm1(-dt / tau_s)
+    for k in range(1, n):                      # y_k follows the command held since step k - 1
+        y[k] = y[k - 1] + a * (u[k - 1] - y[k - 1])
+    return u, y + noise * rng.normal(size=y.shape)
+
+
+@pytest.mark.parametrize("true_tau", [0.12, 0.25, 0.4])
+def test_the_identification_recovers_a_known_first_order_lag(true_tau):
+    # GIVEN 60 s of a commanded tilt and the exact first-order response to it, a little noisy
+    dt = 0.01
+    u, y = _lagged_response(true_tau, dt, 6000, noise=0.002)
+    ident = LagIdentifier(0.5, 0.05, 0.6, window_s=10.0, tau_rate=0.5, min_excitation_deg=1.0)
+    # WHEN it is identified step by step (each step: the command in force, the measurement now)
+    for k in range(1, len(u)):
+        ident.update(tuple(u[k - 1]), tuple(y[k]), dt)
+    # THEN the estimate is the true lag within 5 %, starting from the configured 0.5 s
+    assert ident.identified
+    assert ident.tau_s == pytest.approx(true_tau, rel=0.05)
+
+
+def test_without_excitation_the_configured_lag_is_kept_and_the_estimate_is_bounded():
+    dt = 0.01
+    ident = LagIdentifier(0.3, 0.05, 0.6, window_s=5.0, tau_rate=1.0, min_excitation_deg=1.0)
+    # a command that does not move (hover): nothing to identify
+    for _ in range(3000):
+        ident.update((0.001, 0.0), (0.001, 0.0), dt)
+    assert not ident.identified and ident.tau_s == 0.3
+    # a lag far beyond the upper bound: the estimate stops at the bound
+    u, y = _lagged_response(2.0, dt, 4000)
+    for k in range(1, len(u)):
+        ident.update(tuple(u[k - 1]), tuple(y[k]), dt)
+    assert ident.identified and ident.tau_s == 0.6
+
+
+def test_the_identified_lag_moves_no_faster_than_its_rate_limit():
+    dt = 0.01
+    u, y = _lagged_response(0.1, dt, 1500)
+    ident = LagIdentifier(0.5, 0.05, 0.6, window_s=5.0, tau_rate=0.02, min_excitation_deg=1.0)
+    taus = []
+    for k in range(1, len(u)):
+        taus.append(ident.update(tuple(u[k - 1]), tuple(y[k]), dt))
+    steps = np.abs(np.diff(taus))
+    assert steps.max() <= 0.02 * dt + 1e-15
+    assert taus[-1] < 0.5                     # it did move, at that rate
+
+
+def test_the_lag_compensation_identifies_from_attitudes_through_the_body_z_axis():
+    dt = 0.01
+    u, y = _lagged_response(0.2, dt, 6000)
+    lc = LagCompensation(0.4, identify=True, tau_rate=0.5)
+    for k in range(1, len(u)):
+        lc.commanded((0.0, 0.0, 0.0), _tilted(*u[k - 1]), dt)
+        lc.observe(_tilted(*y[k]), dt)
+    assert body_z_xy(_tilted(0.1, -0.05)) == pytest.approx((0.1, -0.05), abs=1e-12)
+    assert lc.tau_s == pytest.approx(0.2, rel=0.05)
+    lc.reset()
+    assert lc.tau_s == 0.4                    # a new flight starts from the configured value
+
+
+def test_the_prediction_is_exact_for_a_constant_acceleration():
+    # the formula: G terms vanish with no command still to take effect
+    p, v, a = (1.0, -2.0, -3.0), (2.5, 0.5, -0.2), (0.7, -1.2, 0.3)
+    h = 0.37
+    ph, vh = predict_state(p, v, a, (0.0, 0.0, 0.0), h, 0.25)
+    assert ph == pytest.approx(tuple(p[i] + v[i] * h + 0.5 * a[i] * h * h for i in range(3)), abs=1e-12)
+    assert vh == pytest.approx(tuple(v[i] + a[i] * h for i in range(3)), abs=1e-12)
+    # the whole compensator, fed a vehicle that has flown this constant acceleration for 20 s
+    # (commanded all along), predicts its state at the horizon (age + tau) to 1e-9
+    dt, tau, age = 0.01, 0.25, 0.03
+    lc = LagCompensation(tau, accel_blend_s=0.5)
+    for k in range(2001):
+        t = k * dt
+        pk = tuple(p[i] + v[i] * t + 0.5 * a[i] * t * t for i in range(3))
+        vk = tuple(v[i] + a[i] * t for i in range(3))
+        got_p, got_v = lc.predict(pk, vk, age, dt)
+        lc.commanded(a, (1.0, 0.0, 0.0, 0.0), dt)
+    th = t + age + tau
+    assert lc.horizon_s == pytest.approx(age + tau)
+    assert got_p == pytest.approx(tuple(p[i] + v[i] * th + 0.5 * a[i] * th * th for i in range(3)), abs=1e-9)
+    assert got_v == pytest.approx(tuple(v[i] + a[i] * th for i in range(3)), abs=1e-9)
+
+
+def test_the_prediction_follows_the_lag_model_of_a_command_step():
+    # a step of the command from rest: v(h) = (a_c - a_m) G_1(h), with G_1 the lag's integral
+    tau, h = 0.3, 0.4
+    g1, g2 = horizon_gains(h, tau)
+    # the closed forms, integrated numerically
+    s = np.linspace(0.0, h, 200001)
+    ramp = 1.0 - np.exp(-s / tau)
+    assert g1 == pytest.approx(np.trapezoid(ramp, s), rel=1e-6)
+    inner = np.concatenate([[0.0], np.cumsum(0.5 * (ramp[1:] + ramp[:-1]) * np.diff(s))])
+    assert g2 == pytest.approx(np.trapezoid(inner, s), rel=1e-6)
+    assert horizon_gains(1e-6, tau) == pytest.approx((1e-12 / (2 * tau), 1e-18 / (6 * tau)), rel=1e-3)
+
+
+def test_the_lead_is_jerk_times_tau_and_the_reference_moves_to_the_horizon():
+    jerk = (0.6, -0.3, 0.1)
+    p, v, a = (5.0, 0.0, -2.0), (0.0, 2.5, -0.25), (-1.25, 0.0, 0.0)
+    # lead alone: a_ref + tau j, p and v untouched
+    lc = LagCompensation(0.27, predict=False, lead=True)
+    rp, rv, ra = lc.reference(p, v, a, jerk)
+    assert rp == p and rv == v
+    assert ra == pytest.approx(tuple(a[i] + 0.27 * jerk[i] for i in range(3)), abs=1e-15)
+    assert lc.lead_f == pytest.approx(tuple(0.27 * j for j in jerk), abs=1e-15)
+    # no lead: the feed-forward as it is
+    assert LagCompensation(0.27, predict=False, lead=False).reference(p, v, a, jerk)[2] == a
+    # with the prediction: the reference's Taylor series at the horizon
+    lc = LagCompensation(0.27, predict=True, lead=True)
+    lc.predict(p, v, 0.02, 0.01)
+    h = lc.horizon_s
+    rp, rv, ra = lc.reference(p, v, a, jerk)
+    assert rp == pytest.approx(tuple(p[i] + v[i] * h + a[i] * h * h / 2 + jerk[i] * h ** 3 / 6
+                                     for i in range(3)), abs=1e-12)
+    assert rv == pytest.approx(tuple(v[i] + a[i] * h + jerk[i] * h * h / 2 for i in range(3)), abs=1e-12)
+    assert ra == pytest.approx(tuple(a[i] + jerk[i] * h for i in range(3)), abs=1e-12)
+
+
+def test_the_trajectories_jerk_is_the_derivative_of_their_acceleration():
+    from companion import config
+
+    for name in ("spiral", "circle", "figure8", "hover", "spiral-paper"):
+        traj = config.load_trajectory(name)
+        for t in (0.3, 1.1, 1.9, 7.5, 23.0):           # in the ramp and after it
+            d = 1e-4
+            fd = (np.asarray(traj.sample(t + d).a) - np.asarray(traj.sample(t - d).a)) / (2 * d)
+            assert np.asarray(traj.jerk_f(t)) == pytest.approx(fd, abs=1e-6), (name, t)
+
+
+def test_the_transitions_jerk_is_the_derivative_of_its_acceleration():
+    from companion.service.transition import QuinticTransition
+
+    tr = QuinticTransition(np.zeros(3), np.zeros(3), np.zeros(3), 0.0, np.array([3.0, -1.0, -2.0]),
+                           np.array([0.0, 1.0, 0.0]), np.array([-0.5, 0.0, 0.0]), 0.5, 4.0)
+    for t in (0.1, 1.3, 2.9, 3.9):
+        d = 1e-5
+        fd = (np.asarray(tr.sample(t + d).a) - np.asarray(tr.sample(t - d).a)) / (2 * d)
+        assert np.asarray(tr.jerk_f(t)) == pytest.approx(fd, abs=1e-5)
+    assert tr.jerk_f(5.0) == (0.0, 0.0, 0.0)
+
+
+def test_bad_parameters_are_refused():
+    from companion.core.errors import ParameterError
+
+    for kw in (dict(tau_s=0.0), dict(tau_s=0.9), dict(tau_s=0.2, tau_min_s=0.3),
+               dict(tau_s=0.2, horizon_tau=-1.0), dict(tau_s=0.2, accel_blend_s=0.0),
+               dict(tau_s=float("nan"))):
+        tau = kw.pop("tau_s")
+        with pytest.raises(ParameterError):
+            LagCompensation(tau, **kw)
+
+
+# -- in the flight step -----------------------------------------------------------------------
+
+def _step(lag):
+    from companion import config
+    from companion.core import controllers
+    from companion.core.position_loop import PositionLoop
+    from companion.service import setpoint as sp
+    from companion.service.step import ControlStep
+
+    gains = config.load_gains("z410-fopid-splane", rate_pos_hz=100.0, rate_att_hz=100.0)
+    veh = config.load_vehicle("z410")
+    ctl = controllers.build(gains["position"], 0.01, 3)
+    loop = PositionLoop(ctl, veh.mass_kg, veh.g, math.radians(35.0), 1.0, 40.0)
+    return ControlStep(loop, veh.mass_kg, veh.g, sp.Limits(math.radians(35.0), 0.08, 0.9), lag=lag)
+
+
+def _snap(p, v, q=(1.0, 0.0, 0.0, 0.0)):
+    from companion.service.telemetry import Snapshot
+
+    return Snapshot(p=np.array(p, float), v=np.array(v, float), position_rx_s=0.0,
+                    q=np.array(q, float), omega=np.zeros(3), attitude_rx_s=0.0, acc_up=0.0)
+
+
+def test_the_step_with_the_lead_alone_is_the_step_without_it_given_a_ref_plus_tau_jerk():
+    from companion.service.step import Reference
+
+    with_lag = _step(LagCompensation(0.3, predict=False, lead=True))
+    without = _step(None)
+    for k in range(50):
+        t = 0.01 * k
+        p = (5.0 * math.cos(0.5 * t), 5.0 * math.sin(0.5 * t), -2.0)
+        v = (-2.5 * math.sin(0.5 * t), 2.5 * math.cos(0.5 * t), 0.0)
+        a = (-1.25 * math.cos(0.5 * t), -1.25 * math.sin(0.5 * t), 0.0)
+        j = (0.625 * math.sin(0.5 * t), -0.625 * math.cos(0.5 * t), 0.0)
+        snap = _snap((p[0] + 0.1, p[1] - 0.05, p[2]), (v[0] * 0.9, v[1], 0.01))
+        s1, i1 = with_lag.compute(snap, Reference(p, v, a, 0.0, t, j), 0.45, 0.01, 0.02)
+        a_led = tuple(a[i] + 0.3 * j[i] for i in range(3))
+        s2, _ = without.compute(snap, Reference(p, v, a_led, 0.0, t), 0.45, 0.01)
+        assert s1.q == pytest.approx(s2.q, abs=1e-12) and s1.thrust_norm == pytest.approx(s2.thrust_norm, abs=1e-12)
+        assert i1.lag[1] == 0.3 and i1.lag[2:] == pytest.approx(tuple(0.3 * x for x in j), abs=1e-15)
+
+
+def test_the_step_with_the_prediction_logs_its_horizon_and_the_recorder_has_the_columns():
+    from companion.service import recorder as rec
+    from companion.service.step import Reference
+
+    step = _step(LagCompensation(0.25, predict=True, lead=True, delay_s=0.01))
+    ref = Reference((0.0, 0.0, -2.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 1.0, (0.0, 0.0, 0.0))
+    setp, info = step.compute(_snap((0.0, 0.0, -2.0), (1.0, 0.0, 0.0)), ref, 0.45, 0.01, 0.04)
+    assert info.lag[0] == pytest.approx(0.04 + 0.01 + 0.25) and info.lag[1] == 0.25
+    cols = rec.columns(("p", "i", "d", "s"), lag=True)
+    names = rec.header(cols)
+    assert names[-5:] == ["lag_horizon_s", "lag_tau_s", "lag_lead_x_m_s2", "lag_lead_y_m_s2",
+                          "lag_lead_z_m_s2"]
+    assert "lag_tau_s" not in rec.header(rec.columns(("p", "i", "d", "s")))
+    row = rec.row_values(cols, rec.Row(0.0, 4, True, _snap((0.0, 0.0, -2.0), (1.0, 0.0, 0.0)),
+                                       setp, info, 0.45, 0.0, 0.0, 0.0, 0.0))
+    assert len(row) == len(names) and row[-4] == 0.25
+
+
+def test_the_simulator_runs_with_the_lag_compensation_and_is_unchanged_without_it():
+    from companion import scenario as sc
+
+    s = sc.load_scenario("spiral", "z410", "z410-fopid-splane", "none")
+    r0 = sc.run_scenario(s, duration_s=3.0)
+    r_none = sc.run_scenario(s, duration_s=3.0, lag_compensation=None)
+    assert r0.metrics.iae_total == r_none.metrics.iae_total and r0.lag_compensation == {}
+    lc = LagCompensation(0.1, identify=True)
+    r1 = sc.run_scenario(s, duration_s=3.0, lag_compensation=lc)
+    assert np.isfinite(r1.metrics.iae_total) and r1.metrics.iae_total != r0.metrics.iae_total
+    assert r1.lag_compensation["lag_horizon_s"] == pytest.approx(np.full(len(r1.t), 0.1))
+
+
+# -- settings ---------------------------------------------------------------------------------
+
+def _settings_file(tmp_path, mutate):
+    data = yaml.safe_load((REPO / "configs" / "companion.yaml").read_text())
+    mutate(data["outer_loop"]["lag_compensation"])
+    p = tmp_path / "settings.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+def test_the_shipped_settings_build_it_only_when_switched_on(tmp_path):
+    from companion.service import settings as st
+
+    data = st.load()
+    assert data["outer_loop"]["lag_compensation"]["enabled"] is False
+    assert st.lag_compensation(data) is None
+    assert st.lag_compensation(data, "off") is None
+    lc = st.lag_compensation(data, "on")
+    assert isinstance(lc, LagCompensation)
+    assert lc.tau_s == data["outer_loop"]["lag_compensation"]["attitude_tau_s"]
+    on = st.load(_settings_file(tmp_path, lambda d: d.update(enabled=True, attitude_tau_s=0.3)))
+    assert st.lag_compensation(on).tau_s == 0.3 and st.lag_compensation(on, "off") is None
+    # an absent section is all defaults: off
+    data = yaml.safe_load((REPO / "configs" / "companion.yaml").read_text())
+    data.pop("outer_loop")
+    p = tmp_path / "no-section.yaml"
+    p.write_text(yaml.safe_dump(data))
+    assert st.lag_compensation(st.load(p)) is None
+
+
+@pytest.mark.parametrize("mutate,key", [
+    (lambda d: d.update(attitude_tau=0.2), "outer_loop.lag_compensation.attitude_tau"),
+    (lambda d: d.update(enabled="yes"), "outer_loop.lag_compensation.enabled"),
+    (lambda d: d.update(attitude_tau_s=5.0), "outer_loop.lag_compensation.attitude_tau_s"),
+    (lambda d: d.update(horizon_tau=-0.5), "outer_loop.lag_compensation.horizon_tau"),
+    (lambda d: d.update(rate_filter_s="none"), "outer_loop.lag_compensation.rate_filter_s"),
+])
+def test_a_wrong_key_is_refused_by_name(tmp_path, mutate, key):
+    from companion.service import settings as st
+
+    with pytest.raises(ConfigError) as e:
+        st.load(_settings_file(tmp_path, mutate))
+    assert e.value.key == key
+
+
+def test_bounds_out_of_order_are_refused_when_it_is_on(tmp_path):
+    from companion.service import settings as st
+
+    data = st.load(_settings_file(tmp_path, lambda d: d.update(attitude_tau_s=0.9, tau_max_s=0.6)))
+    with pytest.raises(ConfigError) as e:
+        st.lag_compensation(data, "on")
+    assert e.value.key == "outer_loop.lag_compensation.attitude_tau_s"
+    assert st.lag_compensation(data, "off") is None
+    data = st.load(_settings_file(tmp_path, lambda d: d.update(tau_min_s=0.5, tau_max_s=0.4)))
+    with pytest.raises(ConfigError) as e:
+        st.lag_compensation(data, "on")
+    assert e.value.key == "outer_loop.lag_compensation.tau_min_s"
+
+
+@pytest.mark.parametrize("mutate,key", [
+    (lambda d: d.update(predict=1), "outer_loop.lag_compensation.predict"),
+    (lambda d: d.update(tau_min_s=0.5, tau_max_s=0.4), "outer_loop.lag_compensation.tau_min_s"),
+])
+def test_companion_fly_exits_2_with_one_line_for_a_wrong_key(tmp_path, mutate, key):
+    path = _settings_file(tmp_path, mutate)
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    r = subprocess.run([sys.executable, "-m", "companion", "fly", "--config", str(path),
+                        "--lag-compensation", "on", "--connect", "udpin://127.0.0.1:9"],
+                       cwd=str(REPO), env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and str(path) in lines[0] and key in lines[0]
+    assert "Traceback" not in r.stderr
+
+
+def test_the_flag_is_refused_with_a_value_other_than_on_or_off(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    r = subprocess.run([sys.executable, "-m", "companion", "fly", "--lag-compensation", "maybe",
+                        "--connect", "udpin://127.0.0.1:9"], cwd=str(REPO), env=env,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--lag-compensation" in r.stderr and "Traceback" not in r.stderr
