@@ -10,6 +10,10 @@ for):
 
 ``a(s) = a_c / (1 + tau s)``  (per NED axis; ``a`` the acceleration the vehicle gets)
 
+with ``tau`` the attitude lag on the horizontal axes (the thrust vector turns with the attitude)
+and ``tau_z`` (``thrust_tau_s``, the motors') on the vertical one, which the collective thrust
+drives without waiting for the attitude. Below, ``tau`` stands for the axis' own.
+
 and gives the outer loop three corrections, each switchable:
 
 1. **Identification** of ``tau`` from commanded against measured attitude (output error): a bank
@@ -196,7 +200,8 @@ class LagCompensation:
                  lead: bool = True, tau_min_s: float = 0.05, tau_max_s: float = 0.6,
                  identify_window_s: float = 10.0, tau_rate: float = 0.05,
                  min_excitation_deg: float = 1.0, delay_s: float = 0.0, horizon_tau: float = 1.0,
-                 accel_blend_s: float = 0.5, rate_filter_s: float = 0.0):
+                 accel_blend_s: float = 0.5, rate_filter_s: float = 0.0,
+                 thrust_tau_s: float = 0.05):
         self.tau_min_s = _num("tau_min_s", tau_min_s, 0.0, 5.0, lo_open=True)
         self.tau_max_s = _num("tau_max_s", tau_max_s, self.tau_min_s, 5.0, lo_open=True)
         self.tau0_s = _num("attitude_tau_s", tau_s, self.tau_min_s, self.tau_max_s)
@@ -207,6 +212,7 @@ class LagCompensation:
         self.horizon_tau = _num("horizon_tau", horizon_tau, 0.0, 3.0)
         self.accel_blend_s = _num("accel_blend_s", accel_blend_s, 0.0, 60.0, lo_open=True)
         self.rate_filter_s = _num("rate_filter_s", rate_filter_s, 0.0, 1.0)
+        self.thrust_tau_s = _num("thrust_tau_s", thrust_tau_s, 0.0, 2.0)
         self.identifier = LagIdentifier(
             self.tau0_s, self.tau_min_s, self.tau_max_s,
             _num("identify_window_s", identify_window_s, 0.0, 600.0, lo_open=True),
@@ -222,7 +228,8 @@ class LagCompensation:
         self._v_f: list | None = None       # the rate filter's velocity
         self._ac = (0.0, 0.0, 0.0)          # the last commanded acceleration
         self._q_cmd = None                  # the last commanded attitude
-        self.horizon_s = 0.0
+        self.horizon_s = 0.0              # horizontal axes' horizon (the vertical: horizon_z_s)
+        self.horizon_z_s = 0.0
         self.lead_f = (0.0, 0.0, 0.0)
 
     @property
@@ -263,15 +270,18 @@ class LagCompensation:
                 vf[i] += kf * (v[i] - vf[i])
             v = (vf[0], vf[1], vf[2])
         if not self.predict_on:
-            self.horizon_s = 0.0
+            self.horizon_s = self.horizon_z_s = 0.0
             return p, v
         age = age_s if age_s > 0.0 else 0.0      # nan compares False: 0
-        tau = self.tau_s
+        tau, tau_z = self.tau_s, self.thrust_tau_s
         h = age + self.delay_s + self.horizon_tau * tau
-        self.horizon_s = h
+        hz = age + self.delay_s + self.horizon_tau * tau_z
+        self.horizon_s, self.horizon_z_s = h, hz
         ac = self._ac
         gap = (ac[0] - am[0], ac[1] - am[1], ac[2] - am[2])
-        return predict_state(p, v, a0, gap, h, tau)
+        (px, py, _), (vx, vy, _) = predict_state(p, v, a0, gap, h, tau)
+        (_, _, pz), (_, _, vz) = predict_state(p, v, a0, gap, hz, tau_z)
+        return (px, py, pz), (vx, vy, vz)
 
     def reference(self, p_ref, v_ref, a_ref, jerk):
         """The reference the controller is to track, ``(p, v, a)`` (3-tuples; ``jerk`` None:
@@ -279,19 +289,20 @@ class LagCompensation:
         acceleration only with ``lead``); else ``a_ref + tau j`` with ``lead``."""
         j = jerk if jerk is not None else (0.0, 0.0, 0.0)
         if self.predict_on:
-            h = self.horizon_s
+            h, hz = self.horizon_s, self.horizon_z_s
             h2, h3 = 0.5 * h * h, h * h * h / 6.0
+            hz2, hz3 = 0.5 * hz * hz, hz * hz * hz / 6.0
             p_ref = (p_ref[0] + v_ref[0] * h + a_ref[0] * h2 + j[0] * h3,
                      p_ref[1] + v_ref[1] * h + a_ref[1] * h2 + j[1] * h3,
-                     p_ref[2] + v_ref[2] * h + a_ref[2] * h2 + j[2] * h3)
+                     p_ref[2] + v_ref[2] * hz + a_ref[2] * hz2 + j[2] * hz3)
             v_ref = (v_ref[0] + a_ref[0] * h + j[0] * h2, v_ref[1] + a_ref[1] * h + j[1] * h2,
-                     v_ref[2] + a_ref[2] * h + j[2] * h2)
+                     v_ref[2] + a_ref[2] * hz + j[2] * hz2)
         else:
-            h = self.tau_s
+            h, hz = self.tau_s, self.thrust_tau_s
         if not self.lead_on:
             self.lead_f = (0.0, 0.0, 0.0)
             return p_ref, v_ref, a_ref
-        lx, ly, lz = h * j[0], h * j[1], h * j[2]
+        lx, ly, lz = h * j[0], h * j[1], hz * j[2]
         self.lead_f = (lx, ly, lz)
         return p_ref, v_ref, (a_ref[0] + lx, a_ref[1] + ly, a_ref[2] + lz)
 
@@ -304,6 +315,8 @@ class LagCompensation:
             return
         self._ac = ac
         a = -math.expm1(-dt_s / self.tau_s)
+        az = -math.expm1(-dt_s / self.thrust_tau_s) if self.thrust_tau_s > 0.0 else 1.0
         am = self._am
-        for i in range(3):
-            am[i] += a * (ac[i] - am[i])
+        am[0] += a * (ac[0] - am[0])
+        am[1] += a * (ac[1] - am[1])
+        am[2] += az * (ac[2] - am[2])

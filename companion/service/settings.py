@@ -42,6 +42,8 @@ LAG_COMPENSATION: dict = {
                          doc="share of tau in the prediction horizon"),
     "accel_blend_s": Field(float, min=0.05, max=10.0, default=0.5,
                            doc="below 1 / this the measured acceleration, above it the lag model's"),
+    "thrust_tau_s": Field(float, min=0.0, max=1.0, default=0.05,
+                          doc="lag of the vertical acceleration to the collective thrust (motors)"),
     "rate_filter_s": Field(float, min=0.0, max=0.5, default=0.0,
                            doc="low-pass on the velocity of the error rate (0: none)"),
 }

@@ -111,18 +111,19 @@ def test_the_prediction_is_exact_for_a_constant_acceleration():
     assert vh == pytest.approx(tuple(v[i] + a[i] * h for i in range(3)), abs=1e-12)
     # the whole compensator, fed a vehicle that has flown this constant acceleration for 20 s
     # (commanded all along), predicts its state at the horizon (age + tau) to 1e-9
-    dt, tau, age = 0.01, 0.25, 0.03
-    lc = LagCompensation(tau, accel_blend_s=0.5)
+    dt, tau, tau_z, age = 0.01, 0.25, 0.05, 0.03
+    lc = LagCompensation(tau, accel_blend_s=0.5, thrust_tau_s=tau_z)
     for k in range(2001):
         t = k * dt
         pk = tuple(p[i] + v[i] * t + 0.5 * a[i] * t * t for i in range(3))
         vk = tuple(v[i] + a[i] * t for i in range(3))
         got_p, got_v = lc.predict(pk, vk, age, dt)
         lc.commanded(a, (1.0, 0.0, 0.0, 0.0), dt)
-    th = t + age + tau
-    assert lc.horizon_s == pytest.approx(age + tau)
-    assert got_p == pytest.approx(tuple(p[i] + v[i] * th + 0.5 * a[i] * th * th for i in range(3)), abs=1e-9)
-    assert got_v == pytest.approx(tuple(v[i] + a[i] * th for i in range(3)), abs=1e-9)
+    # the horizontal axes to the attitude's lag, the vertical one to the thrust's
+    assert lc.horizon_s == pytest.approx(age + tau) and lc.horizon_z_s == pytest.approx(age + tau_z)
+    th = (t + age + tau,) * 2 + (t + age + tau_z,)
+    assert got_p == pytest.approx(tuple(p[i] + v[i] * th[i] + 0.5 * a[i] * th[i] ** 2 for i in range(3)), abs=1e-9)
+    assert got_v == pytest.approx(tuple(v[i] + a[i] * th[i] for i in range(3)), abs=1e-9)
 
 
 def test_the_prediction_follows_the_lag_model_of_a_command_step():
@@ -142,22 +143,25 @@ def test_the_lead_is_jerk_times_tau_and_the_reference_moves_to_the_horizon():
     jerk = (0.6, -0.3, 0.1)
     p, v, a = (5.0, 0.0, -2.0), (0.0, 2.5, -0.25), (-1.25, 0.0, 0.0)
     # lead alone: a_ref + tau j, p and v untouched
-    lc = LagCompensation(0.27, predict=False, lead=True)
+    # (horizontal: the attitude's tau; vertical: the thrust's)
+    lc = LagCompensation(0.27, predict=False, lead=True, thrust_tau_s=0.04)
     rp, rv, ra = lc.reference(p, v, a, jerk)
+    taus = (0.27, 0.27, 0.04)
     assert rp == p and rv == v
-    assert ra == pytest.approx(tuple(a[i] + 0.27 * jerk[i] for i in range(3)), abs=1e-15)
-    assert lc.lead_f == pytest.approx(tuple(0.27 * j for j in jerk), abs=1e-15)
+    assert ra == pytest.approx(tuple(a[i] + taus[i] * jerk[i] for i in range(3)), abs=1e-15)
+    assert lc.lead_f == pytest.approx(tuple(taus[i] * jerk[i] for i in range(3)), abs=1e-15)
     # no lead: the feed-forward as it is
     assert LagCompensation(0.27, predict=False, lead=False).reference(p, v, a, jerk)[2] == a
     # with the prediction: the reference's Taylor series at the horizon
     lc = LagCompensation(0.27, predict=True, lead=True)
     lc.predict(p, v, 0.02, 0.01)
-    h = lc.horizon_s
+    hs = (lc.horizon_s, lc.horizon_s, lc.horizon_z_s)
+    assert hs[0] == pytest.approx(0.29) and hs[2] == pytest.approx(0.07)
     rp, rv, ra = lc.reference(p, v, a, jerk)
-    assert rp == pytest.approx(tuple(p[i] + v[i] * h + a[i] * h * h / 2 + jerk[i] * h ** 3 / 6
+    assert rp == pytest.approx(tuple(p[i] + v[i] * hs[i] + a[i] * hs[i] ** 2 / 2 + jerk[i] * hs[i] ** 3 / 6
                                      for i in range(3)), abs=1e-12)
-    assert rv == pytest.approx(tuple(v[i] + a[i] * h + jerk[i] * h * h / 2 for i in range(3)), abs=1e-12)
-    assert ra == pytest.approx(tuple(a[i] + jerk[i] * h for i in range(3)), abs=1e-12)
+    assert rv == pytest.approx(tuple(v[i] + a[i] * hs[i] + jerk[i] * hs[i] ** 2 / 2 for i in range(3)), abs=1e-12)
+    assert ra == pytest.approx(tuple(a[i] + jerk[i] * hs[i] for i in range(3)), abs=1e-12)
 
 
 def test_the_trajectories_jerk_is_the_derivative_of_their_acceleration():
@@ -230,10 +234,10 @@ def test_the_step_with_the_lead_alone_is_the_step_without_it_given_a_ref_plus_ta
         j = (0.625 * math.sin(0.5 * t), -0.625 * math.cos(0.5 * t), 0.0)
         snap = _snap((p[0] + 0.1, p[1] - 0.05, p[2]), (v[0] * 0.9, v[1], 0.01))
         s1, i1 = with_lag.compute(snap, Reference(p, v, a, 0.0, t, j), 0.45, 0.01, 0.02)
-        a_led = tuple(a[i] + 0.3 * j[i] for i in range(3))
+        a_led = (a[0] + 0.3 * j[0], a[1] + 0.3 * j[1], a[2] + 0.05 * j[2])
         s2, _ = without.compute(snap, Reference(p, v, a_led, 0.0, t), 0.45, 0.01)
         assert s1.q == pytest.approx(s2.q, abs=1e-12) and s1.thrust_norm == pytest.approx(s2.thrust_norm, abs=1e-12)
-        assert i1.lag[1] == 0.3 and i1.lag[2:] == pytest.approx(tuple(0.3 * x for x in j), abs=1e-15)
+        assert i1.lag[1] == 0.3 and i1.lag[2:] == pytest.approx((0.3 * j[0], 0.3 * j[1], 0.05 * j[2]), abs=1e-15)
 
 
 def test_the_step_with_the_prediction_logs_its_horizon_and_the_recorder_has_the_columns():
