@@ -232,12 +232,14 @@ class Figure8(_Base):
         self.omega_rad_s = float(omega_rad_s)
         self.phase_rad = math.radians(phase_deg)
 
+    def _angles(self, tau: float):
+        th = self.omega_rad_s * tau + self.phase_rad
+        return math.sin(th), math.cos(th), math.sin(2.0 * th), math.cos(2.0 * th)
+
     def _local(self, tau: float):
         ax, ay = self.amplitude_m
         w = self.omega_rad_s
-        th = w * tau + self.phase_rad
-        s1, c1 = math.sin(th), math.cos(th)
-        s2, c2 = math.sin(2.0 * th), math.cos(2.0 * th)
+        s1, c1, s2, c2 = self._angles(tau)
         cx, cy, cz = self.center_m
         return ((cx + ax * s1, cy + ay * s2, cz),
                 (ax * w * c1, 2.0 * ay * w * c2, 0.0),
@@ -246,9 +248,7 @@ class Figure8(_Base):
     def _local3(self, tau: float):
         ax, ay = self.amplitude_m
         w = self.omega_rad_s
-        th = w * tau + self.phase_rad
-        s1, c1 = math.sin(th), math.cos(th)
-        s2, c2 = math.sin(2.0 * th), math.cos(2.0 * th)
+        s1, c1, s2, c2 = self._angles(tau)
         return ((ax * w * c1, 2.0 * ay * w * c2, 0.0), (-ax * w * w * s1, -4.0 * ay * w * w * s2, 0.0),
                 (-ax * w ** 3 * c1, -8.0 * ay * w ** 3 * c2, 0.0))
 
