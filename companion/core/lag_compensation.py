@@ -60,6 +60,8 @@ from companion.core.errors import ParameterError
 
 #: candidates of the identification bank (geometric between tau_min_s and tau_max_s)
 N_CANDIDATES = 9
+#: the telemetry age beyond which the prediction reaches no further (s)
+MAX_AGE_S = 0.5
 
 
 def _num(name: str, v, lo: float, hi: float, lo_open: bool = False) -> float:
@@ -200,7 +202,7 @@ class LagCompensation:
                  lead: bool = True, tau_min_s: float = 0.05, tau_max_s: float = 0.6,
                  identify_window_s: float = 10.0, tau_rate: float = 0.05,
                  min_excitation_deg: float = 1.0, delay_s: float = 0.0, horizon_tau: float = 1.0,
-                 accel_blend_s: float = 0.5, rate_filter_s: float = 0.0,
+                 accel_blend_s: float = 0.2, rate_filter_s: float = 0.0,
                  thrust_tau_s: float = 0.05):
         self.tau_min_s = _num("tau_min_s", tau_min_s, 0.0, 5.0, lo_open=True)
         self.tau_max_s = _num("tau_max_s", tau_max_s, self.tau_min_s, 5.0, lo_open=True)
@@ -272,7 +274,8 @@ class LagCompensation:
         if not self.predict_on:
             self.horizon_s = self.horizon_z_s = 0.0
             return p, v
-        age = age_s if age_s > 0.0 else 0.0      # nan compares False: 0
+        # nan compares False: 0; beyond MAX_AGE_S (stale: the failsafe's business) no further
+        age = min(age_s, MAX_AGE_S) if age_s > 0.0 else 0.0
         tau, tau_z = self.tau_s, self.thrust_tau_s
         h = age + self.delay_s + self.horizon_tau * tau
         hz = age + self.delay_s + self.horizon_tau * tau_z

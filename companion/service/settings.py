@@ -40,7 +40,7 @@ LAG_COMPENSATION: dict = {
                      doc="prediction horizon beyond the telemetry age and horizon_tau * tau"),
     "horizon_tau": Field(float, min=0.0, max=2.0, default=1.0,
                          doc="share of tau in the prediction horizon"),
-    "accel_blend_s": Field(float, min=0.05, max=10.0, default=0.5,
+    "accel_blend_s": Field(float, min=0.05, max=10.0, default=0.2,
                            doc="below 1 / this the measured acceleration, above it the lag model's"),
     "thrust_tau_s": Field(float, min=0.0, max=1.0, default=0.05,
                           doc="lag of the vertical acceleration to the collective thrust (motors)"),
