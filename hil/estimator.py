@@ -7,20 +7,34 @@ autocorrelation down to 1/e after 4.8 / 4.2 / 8.0 s, under 0.4 % of the variance
 The companion tracks that estimate, so the wander is part of what it fights; white noise added to
 the telemetry would reach the same size by the wrong mechanism (most of its variance above 1 Hz).
 
-The model, per axis (north and east from GPS, down from the baro, EKF2_HGT_REF = baro):
+The sensors, per axis (north and east from GPS, down from the baro, EKF2_HGT_REF = baro): sampled
+at their rates (GPS ``gps_rate_hz``, baro ``baro_rate_hz``), reading ``truth + drift + white``;
+``drift`` is a first-order Gauss-Markov process (a slow random walk pulled back to zero) of standard
+deviation ``*_drift_m`` and correlation time ``*_drift_tau_s``, the white noise has ``*_noise_m``.
 
-- the sensor: sampled at its rate (GPS ``gps_rate_hz``, baro ``baro_rate_hz``), reading
-  ``truth + drift + white``; ``drift`` is a first-order Gauss-Markov process (a slow random walk
-  pulled back to zero) of standard deviation ``*_drift_m`` and correlation time ``*_drift_tau_s``,
-  the white noise has ``*_noise_m``;
-- the fusion: a steady-state Kalman filter on (position, velocity), predicted at the control rate
-  with the true acceleration plus accelerometer noise (an ideal IMU apart from that: the error of
-  the strapdown is small next to the GPS's), corrected at each sample by the innovation with the
-  gains of a second-order loop of natural frequency ``fusion_bandwidth_rad_s`` and damping 0.7 per
-  second of data. That is the EKF's lag: the estimate follows a sensor step with a ~2 s settling.
+Two fusions (``fusion``):
 
-Because the prediction uses the true acceleration, the estimate's error evolves on its own: the
-class keeps the error (e_p, e_v) and the plant reports ``truth + error``. Seeded: one generator
+- ``loop``: a steady-state filter on (position, velocity) predicted with the true acceleration,
+  corrected at each position sample with the gains of a second-order loop of natural frequency
+  ``fusion_bandwidth_rad_s`` and damping 0.7 (the EKF's lag: a sensor step settles in ~2 s). The
+  velocity estimate is then nearly the truth (a few cm/s).
+- ``ekf2``: EKF2's structure. The prediction integrates the accelerometer rotated by the *estimated*
+  attitude, so the attitude estimate's error ``d`` (below) turns the specific force ``f`` into a
+  velocity error, ``(R d) x f`` per second, and the accelerometer's white noise
+  (``accel_noise_m_s2``, body axes, per sample at ``imu_rate_hz``: SIH's 0.5 / 1.7 / 1.4 m/s^2 at
+  250 Hz) integrates into it; GPS also measures the velocity (white noise ``gps_vel_noise_m_s``,
+  SIH's GPS 0.06 / 0.077 / 0.158 m/s). Each axis is a Kalman filter on (position, velocity) with
+  EKF2's measurement variances: GPS position ``max(EKF2_GPS_P_NOISE, eph)^2`` (``ekf_gps_pos_noise_m``
+  0.9 m, SIH's eph), GPS velocity ``max(EKF2_GPS_V_NOISE, s_variance)^2`` (``ekf_gps_vel_noise_m_s``
+  0.4 m/s, 1.5 times that vertically), baro ``EKF2_BARO_NOISE^2`` (``ekf_baro_noise_m`` 3.5 m), and a
+  velocity process noise ``ekf_process_noise_m2_s3`` per axis: the density at which this two-state
+  filter's covariance is the one EKF2 logs in the reference (``estimator_states``: velocity variance
+  0.0095 / 0.0097 / 0.0072 m^2/s^2, position 0.042 / 0.042 / 0.087 m^2 against 6e-3 / 6e-3 / 2e-3
+  here; EKF2_ACC_NOISE alone gives 1.2e-3, the rest is its attitude uncertainty). The velocity the
+  companion is sent then errs as PX4's does (reference: 0.17 / 0.27 / 0.16 m/s std, correlation
+  times 3.4-3.8 s).
+
+The filter keeps the error (e_p, e_v) and the plant reports ``truth + error``. Seeded: one generator
 for every draw, from the plant's seed.
 
 The attitude estimate errs too (EKF2 against SIH in the reference: about 1 deg in roll and pitch,
@@ -35,6 +49,9 @@ import math
 import numpy as np
 
 _DAMPING = 0.7
+_GRAVITY = 9.80665
+_VERTICAL_VEL_SCALE = 1.5        # EKF2 fuses GNSS vertical velocity with 1.5 x the horizontal noise
+_BLOCK = 4096                    # standard normals drawn at a time (one call per block, not per draw)
 
 
 class Estimator:
@@ -43,6 +60,7 @@ class Estimator:
     def __init__(self, cfg: dict, rng: np.random.Generator):
         self.cfg = cfg
         self.enabled = bool(cfg["enabled"])
+        self.ekf2 = cfg["fusion"] == "ekf2"
         self._rng = rng
         self.error_p = [0.0, 0.0, 0.0]
         self.error_v = [0.0, 0.0, 0.0]
@@ -51,7 +69,8 @@ class Estimator:
         self._drift_tau = (cfg["gps_drift_tau_s"], cfg["gps_drift_tau_s"], cfg["baro_drift_tau_s"])
         self._noise = (cfg["gps_noise_m"], cfg["gps_noise_m"], cfg["baro_noise_m"])
         self._period = (1.0 / cfg["gps_rate_hz"], 1.0 / cfg["gps_rate_hz"], 1.0 / cfg["baro_rate_hz"])
-        self._acc_noise = cfg["accel_noise_m_s2"]
+        self._acc_noise = tuple(float(v) for v in cfg["accel_noise_m_s2"])
+        self._imu_dt = 1.0 / cfg["imu_rate_hz"]
         w = cfg["fusion_bandwidth_rad_s"]
         # per sample of rate f: k_p = 2 zeta w / f, k_v = w^2 / f (the continuous loop, discretised)
         self._kp = tuple(min(2.0 * _DAMPING * w * p, 1.0) for p in self._period)
@@ -67,48 +86,145 @@ class Estimator:
         self.error_q = _small_rotation(self.error_att)
         # start converged: the error at a draw near the drift
         self.error_p = list(self._drift)
+        # ekf2: the measurement variances, the process noise, each axis's covariance (pp, pv, vv)
+        gv = cfg["gps_vel_noise_m_s"]
+        self._gps_vel_noise = (float(gv[0]), float(gv[1]), float(gv[2]))
+        rv = cfg["ekf_gps_vel_noise_m_s"] ** 2
+        self._r_pos = (cfg["ekf_gps_pos_noise_m"] ** 2, cfg["ekf_gps_pos_noise_m"] ** 2, cfg["ekf_baro_noise_m"] ** 2)
+        self._r_vel = (rv, rv, rv * _VERTICAL_VEL_SCALE ** 2)
+        self._q = tuple(float(v) for v in cfg["ekf_process_noise_m2_s3"])
+        self._cov = [[1.0, 0.0, 1.0] for _ in range(3)]
+        self._cov_t = [0.0, 0.0, 0.0]
+        self._next_gps_vel = 0.0
+        self._v_true_prev = None
+        self._z = rng.standard_normal(_BLOCK)
+        self._zi = 0
 
     def reset(self) -> None:
         """The estimate restarted at the truth plus the current drift (a fresh EKF at rest)."""
         self.error_p = list(self._drift)
         self.error_v = [0.0, 0.0, 0.0]
+        self._v_true_prev = None
 
-    def update(self, t_s: float, dt_s: float) -> None:
-        """Advance to plant time ``t_s`` (called at the control rate)."""
+    def _normal(self) -> float:
+        if self._zi >= _BLOCK:
+            self._z = self._rng.standard_normal(_BLOCK)
+            self._zi = 0
+        z = self._z[self._zi]
+        self._zi += 1
+        return float(z)
+
+    def update(self, t_s: float, dt_s: float, v_true=None, q_true=None) -> None:
+        """Advance to plant time ``t_s`` (called at the control rate). ``ekf2`` needs the true
+        velocity (NED, m/s) and attitude (body -> NED) to form the specific force."""
         if not self.enabled:
             return
-        rng = self._rng
+        if self.ekf2:
+            self._update_ekf2(t_s, dt_s, v_true, q_true)
+            return
         ep, ev = self.error_p, self.error_v
-        an = self._acc_noise
         for i in (0, 1, 2):
-            # prediction: the error integrates the accelerometer's noise
-            a = float(rng.normal(0.0, an)) if an > 0 else 0.0
-            ep[i] += ev[i] * dt_s + 0.5 * a * dt_s * dt_s
-            ev[i] += a * dt_s
+            ep[i] += ev[i] * dt_s
             if t_s + 1e-9 < self._next[i]:
                 continue
             period = self._period[i]
             self._next[i] = max(self._next[i] + period, t_s)
-            # the sensor's drift moves on by one sample period (exact Gauss-Markov step)
-            std, tau = self._drift_std[i], self._drift_tau[i]
-            if std > 0:
-                phi = math.exp(-period / tau)
-                self._drift[i] = phi * self._drift[i] + std * math.sqrt(1.0 - phi * phi) * float(rng.normal())
-            meas_err = self._drift[i] + (float(rng.normal(0.0, self._noise[i])) if self._noise[i] > 0 else 0.0)
-            r = meas_err - ep[i]
+            r = self._drift_step(i, period) - ep[i]
             ep[i] += self._kp[i] * r
             ev[i] += self._kv[i] * r
+        self._step_attitude(dt_s)
+        self._t = t_s
+
+    def _update_ekf2(self, t_s: float, dt_s: float, v_true, q_true) -> None:
+        ep, ev = self.error_p, self.error_v
+        # the true specific force (earth frame) from the true velocity's change over the tick
+        if v_true is None or q_true is None:
+            a_t = (0.0, 0.0, 0.0)
+            r = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+        else:
+            vp = self._v_true_prev
+            a_t = (0.0, 0.0, 0.0) if vp is None else tuple((v_true[k] - vp[k]) / dt_s for k in (0, 1, 2))
+            self._v_true_prev = (float(v_true[0]), float(v_true[1]), float(v_true[2]))
+            r = _dcm(q_true)
+        fx, fy, fz = a_t[0], a_t[1], a_t[2] - _GRAVITY
+        # the attitude error (body frame) in the earth frame, crossed with the specific force
+        d = self.error_att
+        dx = r[0][0] * d[0] + r[0][1] * d[1] + r[0][2] * d[2]
+        dy = r[1][0] * d[0] + r[1][1] * d[1] + r[1][2] * d[2]
+        dz = r[2][0] * d[0] + r[2][1] * d[1] + r[2][2] * d[2]
+        acc = [dy * fz - dz * fy, dz * fx - dx * fz, dx * fy - dy * fx]
+        # the accelerometer's white noise (body axes), its velocity increment over dt
+        an = self._acc_noise
+        if an[0] > 0 or an[1] > 0 or an[2] > 0:
+            s = math.sqrt(self._imu_dt / dt_s)
+            nb = (an[0] * s * self._normal(), an[1] * s * self._normal(), an[2] * s * self._normal())
+            for k in (0, 1, 2):
+                acc[k] += r[k][0] * nb[0] + r[k][1] * nb[1] + r[k][2] * nb[2]
+        for i in (0, 1, 2):
+            ep[i] += ev[i] * dt_s + 0.5 * acc[i] * dt_s * dt_s
+            ev[i] += acc[i] * dt_s
+        # position samples: GPS north / east, baro down
+        for i in (0, 1, 2):
+            if t_s + 1e-9 < self._next[i]:
+                continue
+            period = self._period[i]
+            self._next[i] = max(self._next[i] + period, t_s)
+            meas = self._drift_step(i, period)
+            self._fuse(i, t_s, 0, meas, self._r_pos[i])
+        # GPS velocity, with the GPS position
+        if t_s + 1e-9 >= self._next_gps_vel:
+            self._next_gps_vel = max(self._next_gps_vel + self._period[0], t_s)
+            for i in (0, 1, 2):
+                n = self._gps_vel_noise[i]
+                self._fuse(i, t_s, 1, n * self._normal() if n > 0 else 0.0, self._r_vel[i])
+        self._step_attitude(dt_s)
+        self._t = t_s
+
+    def _drift_step(self, i: int, period: float) -> float:
+        std, tau = self._drift_std[i], self._drift_tau[i]
+        if std > 0:
+            phi = math.exp(-period / tau)
+            self._drift[i] = phi * self._drift[i] + std * math.sqrt(1.0 - phi * phi) * self._normal()
+        n = self._noise[i]
+        return self._drift[i] + (n * self._normal() if n > 0 else 0.0)
+
+    def _fuse(self, i: int, t_s: float, h: int, meas_err: float, r_var: float) -> None:
+        """One scalar Kalman update of axis i's error (h 0: position, 1: velocity); the
+        covariance is first predicted to t_s (constant-velocity model, white acceleration)."""
+        c = self._cov[i]
+        dt = t_s - self._cov_t[i]
+        if dt > 0:
+            q = self._q[i]
+            pp, pv, vv = c
+            c[0] = pp + 2.0 * dt * pv + dt * dt * vv + q * dt ** 3 / 3.0
+            c[1] = pv + dt * vv + q * dt * dt / 2.0
+            c[2] = vv + q * dt
+            self._cov_t[i] = t_s
+        pp, pv, vv = c
+        if h == 0:
+            s = pp + r_var
+            kp, kv = pp / s, pv / s
+            innov = meas_err - self.error_p[i]
+            c[0], c[1], c[2] = pp - kp * pp, pv - kp * pv, vv - kv * pv
+        else:
+            s = vv + r_var
+            kp, kv = pv / s, vv / s
+            innov = meas_err - self.error_v[i]
+            c[0], c[1], c[2] = pp - kp * pv, pv - kp * vv, vv - kv * vv
+        self.error_p[i] += kp * innov
+        self.error_v[i] += kv * innov
+
+    def _step_attitude(self, dt_s: float) -> None:
         ea = self.error_att
         moved = False
         for i in (0, 1, 2):
             std = self._att_std[i]
             if std > 0:
                 phi = math.exp(-dt_s / self._att_tau[i])
-                ea[i] = phi * ea[i] + std * math.sqrt(1.0 - phi * phi) * float(rng.normal())
+                ea[i] = phi * ea[i] + std * math.sqrt(1.0 - phi * phi) * self._normal()
                 moved = True
         if moved:
             self.error_q = _small_rotation(ea)
-        self._t = t_s
 
     def attitude(self, q) -> tuple[float, float, float, float]:
         """The estimated attitude of the true one: q (x) error_q (body-frame error)."""
@@ -116,6 +232,14 @@ class Estimator:
         bw, bx, by, bz = self.error_q
         return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
                 aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+def _dcm(q):
+    """Rotation matrix (body -> NED) of a unit quaternion [w, x, y, z], as nested tuples."""
+    w, x, y, z = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
 
 
 def _small_rotation(rv) -> tuple[float, float, float, float]:

@@ -307,7 +307,8 @@ class Plant:
 
     def _control_tick(self) -> None:
         t, dt = self.t_s, self.ctrl_dt_s
-        self.estimator.update(t, dt)
+        x = self.x
+        self.estimator.update(t, dt, (x[3], x[4], x[5]), (x[6], x[7], x[8], x[9]))
         self._update_estimate()
         self.est_v_dot = 0.7 * self.est_v_dot + 0.3 * (self.est_v - self._v_prev) / dt
         self._v_prev = self.est_v
