@@ -93,6 +93,7 @@ class Estimator:
         self._r_pos = (cfg["ekf_gps_pos_noise_m"] ** 2, cfg["ekf_gps_pos_noise_m"] ** 2, cfg["ekf_baro_noise_m"] ** 2)
         self._r_vel = (rv, rv, rv * _VERTICAL_VEL_SCALE ** 2)
         self._q = tuple(float(v) for v in cfg["ekf_process_noise_m2_s3"])
+        self._tilt_gain = float(cfg["ekf_tilt_gain_rad_s_m"])
         self._cov = [[1.0, 0.0, 1.0] for _ in range(3)]
         self._cov_t = [0.0, 0.0, 0.0]
         self._next_gps_vel = 0.0
@@ -174,9 +175,20 @@ class Estimator:
         # GPS velocity, with the GPS position
         if t_s + 1e-9 >= self._next_gps_vel:
             self._next_gps_vel = max(self._next_gps_vel + self._period[0], t_s)
+            rv = [0.0, 0.0, 0.0]
             for i in (0, 1, 2):
                 n = self._gps_vel_noise[i]
-                self._fuse(i, t_s, 1, n * self._normal() if n > 0 else 0.0, self._r_vel[i])
+                rv[i] = self._fuse(i, t_s, 1, n * self._normal() if n > 0 else 0.0, self._r_vel[i])
+            k = self._tilt_gain
+            fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+            if k > 0 and fn > 1e-6:
+                # the velocity innovation levels the attitude: d_earth += k (f / |f|) x innovation
+                # moves the acceleration error (d x f) along the innovation (EKF2's tilt correction)
+                ux, uy, uz = fx / fn, fy / fn, fz / fn
+                ex, ey, ez = (k * (uy * rv[2] - uz * rv[1]), k * (uz * rv[0] - ux * rv[2]),
+                              k * (ux * rv[1] - uy * rv[0]))
+                for j in (0, 1, 2):             # into the body frame: R^T d_earth
+                    d[j] += r[0][j] * ex + r[1][j] * ey + r[2][j] * ez
         self._step_attitude(dt_s)
         self._t = t_s
 
@@ -188,9 +200,10 @@ class Estimator:
         n = self._noise[i]
         return self._drift[i] + (n * self._normal() if n > 0 else 0.0)
 
-    def _fuse(self, i: int, t_s: float, h: int, meas_err: float, r_var: float) -> None:
+    def _fuse(self, i: int, t_s: float, h: int, meas_err: float, r_var: float) -> float:
         """One scalar Kalman update of axis i's error (h 0: position, 1: velocity); the
-        covariance is first predicted to t_s (constant-velocity model, white acceleration)."""
+        covariance is first predicted to t_s (constant-velocity model, white acceleration).
+        Returns the innovation."""
         c = self._cov[i]
         dt = t_s - self._cov_t[i]
         if dt > 0:
@@ -213,6 +226,7 @@ class Estimator:
             c[0], c[1], c[2] = pp - kp * pv, pv - kp * vv, vv - kv * vv
         self.error_p[i] += kp * innov
         self.error_v[i] += kv * innov
+        return innov
 
     def _step_attitude(self, dt_s: float) -> None:
         ea = self.error_att

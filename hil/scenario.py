@@ -24,6 +24,7 @@ Keys (all optional; ``docs/plant.md`` has the full table)::
                 gps_vel_noise_m_s: [0.06, 0.077, 0.158], accel_noise_m_s2: [0, 0, 0],
                 imu_rate_hz: 250, ekf_gps_pos_noise_m: 0.9, ekf_gps_vel_noise_m_s: 0.4,
                 ekf_baro_noise_m: 3.5, ekf_process_noise_m2_s3: [6e-3, 6e-3, 2e-3],
+                ekf_tilt_gain_rad_s_m: 0.00118,
                 attitude_drift_deg: [1, 1, 3], attitude_drift_tau_s: [3, 3, 10]}
                                      # hil/estimator.py: PX4 EKF2-like wander of the position
     gps: {fix_at_s: 0.0, lost_at_s: null, lost_duration_s: null}
@@ -110,6 +111,8 @@ SCENARIO_SCHEMA: dict = {
         "ekf_process_noise_m2_s3": Field(list, length=3, item=Field(float, min=1e-7, max=10.0),
                                          default=[6e-3, 6e-3, 2e-3],
                                          doc="ekf2: velocity process noise density per axis"),
+        "ekf_tilt_gain_rad_s_m": Field(float, min=0.0, max=0.1, default=0.00118,
+                                       doc="ekf2: attitude correction per GPS velocity innovation"),
         "attitude_drift_deg": Field(list, length=3, item=Field(float, min=0.0, max=30.0), default=[1.0, 1.0, 3.0],
                                     doc="[roll, pitch, yaw] std of the attitude estimate's wander"),
         "attitude_drift_tau_s": Field(list, length=3, item=Field(float, min=0.1, max=1e4),
