@@ -118,3 +118,89 @@ def test_the_attitude_estimate_wanders_by_about_a_degree_and_telemetry_carries_i
     q_est = np.asarray(plant.est_q)
     assert abs(float(q_est @ q_sent)) > math.cos(math.radians(0.25))
     assert abs(float(q_est @ q_true)) < abs(float(q_est @ q_sent))
+
+
+# ------------------------------------------------------------------------- EKF2's structure (ekf2)
+# the reference's EKF2 against SIH in the air (spiral-attitude.ulg): velocity error std per axis,
+# and EKF2's own covariance (estimator_states, medians in OFFBOARD): velocity and position variance
+REF_VEL_STD_M_S = (0.166, 0.269, 0.162)
+EKF2_VAR_VV = (0.0094, 0.0097, 0.0072)
+EKF2_VAR_PP = (0.042, 0.042, 0.087)
+
+
+def _estimator_at_hover(overrides: dict, seconds: float = 120.0, seed: int = 0):
+    """The px4-sih estimator alone, the vehicle hovering level: errors every 20 ms after 10 s."""
+    from hil.estimator import Estimator
+    cfg = {**load_scenario("px4-sih")["estimator"], **overrides}
+    est = Estimator(cfg, np.random.default_rng(seed))
+    dt, rows = 0.004, []
+    for k in range(int(seconds / dt)):
+        est.update((k + 1) * dt, dt, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+        if k % 5 == 4 and (k + 1) * dt > 10.0:
+            rows.append((*est.error_p, *est.error_v))
+    return est, np.array(rows)
+
+
+def test_ekf2_the_velocity_estimate_errs_slowly_as_ekf2s_does():
+    # GIVEN px4-sih's estimator (ekf2) WHEN the vehicle hovers, over 3 seeds
+    stds, taus, shares = [], [], []
+    for seed in range(3):
+        _, a = _estimator_at_hover({}, seconds=90.0, seed=seed)
+        v = a[:, 3:6]
+        stds.append(v.std(axis=0))
+        taus.append([correlation_time_s(v[:, i], 0.02) for i in range(3)])
+        shares.append([share_above_hz(v[:, i], 0.02) for i in range(3)])
+    std, tau, share = (np.median(np.array(x), axis=0) for x in (stds, taus, shares))
+    for i in range(3):
+        # THEN the velocity sent errs by a tenth of a metre per second or more, within a factor
+        # of two of the reference's, slowly (seconds, little above 1 Hz): no white noise
+        assert REF_VEL_STD_M_S[i] / 2 <= std[i] <= REF_VEL_STD_M_S[i] * 1.5, (i, std)
+        assert tau[i] > 1.0 and share[i] < 0.06, (i, tau, share)
+    # AND the old fixed loop (fusion: loop) leaves the velocity nearly true
+    _, b = _estimator_at_hover({"fusion": "loop"}, seconds=60.0)
+    assert b[:, 3:6].std(axis=0).max() < 0.07
+
+
+def test_ekf2_the_velocity_error_comes_from_the_attitude_error_and_the_accelerometer():
+    # GIVEN a perfect attitude estimate and a noiseless accelerometer: only GPS noise is left
+    quiet = {"attitude_drift_deg": [0.0, 0.0, 0.0], "accel_noise_m_s2": [0.0, 0.0, 0.0]}
+    _, a = _estimator_at_hover(quiet, seconds=60.0)
+    assert a[:, 3:6].std(axis=0).max() < 0.04
+    # WHEN only the attitude estimate errs THEN the tilt error times g is a horizontal velocity error
+    _, b = _estimator_at_hover({"accel_noise_m_s2": [0.0, 0.0, 0.0]}, seconds=60.0)
+    sb = b[:, 3:6].std(axis=0)
+    assert sb[0] > 0.08 and sb[1] > 0.08 and sb[2] < 0.04, sb
+    # WHEN only the accelerometer is noisy THEN SIH's larger body-y / z noise shows on those axes
+    _, c = _estimator_at_hover({"attitude_drift_deg": [0.0, 0.0, 0.0]}, seconds=60.0)
+    sc = c[:, 3:6].std(axis=0)
+    assert sc[1] > 2 * sc[0] and sc[2] > 2 * sc[0], sc
+
+
+def test_ekf2_the_tilt_correction_bounds_the_wander():
+    # GIVEN the same seed WHEN EKF2's tilt correction from the velocity innovation is off
+    _, on = _estimator_at_hover({}, seconds=90.0, seed=2)
+    _, off = _estimator_at_hover({"ekf_tilt_gain_rad_s_m": 0.0}, seconds=90.0, seed=2)
+    # THEN the horizontal position wanders further without it
+    assert off[:, 0:2].std(axis=0).mean() > 1.1 * on[:, 0:2].std(axis=0).mean()
+
+
+def test_ekf2_the_filter_covariance_is_ekf2s():
+    # GIVEN the px4-sih estimator WHEN it has run half a minute THEN each axis's velocity variance,
+    # and the horizontal position variance, are within 30 % of what EKF2 logged in the reference
+    # (the gains follow from them; vertically only the baro is fused, GPS height is not, so the
+    # position variance is larger than EKF2's)
+    est, _ = _estimator_at_hover({}, seconds=30.0)
+    for i in range(3):
+        pp, _, vv = est._cov[i]
+        assert abs(vv - EKF2_VAR_VV[i]) <= 0.3 * EKF2_VAR_VV[i], (i, vv)
+        if i < 2:
+            assert abs(pp - EKF2_VAR_PP[i]) <= 0.3 * EKF2_VAR_PP[i], (i, pp)
+        else:
+            assert pp > EKF2_VAR_PP[i], pp
+
+
+def test_ekf2_is_seeded():
+    _, a = _estimator_at_hover({}, seconds=15.0, seed=5)
+    _, b = _estimator_at_hover({}, seconds=15.0, seed=5)
+    _, c = _estimator_at_hover({}, seconds=15.0, seed=6)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
