@@ -39,8 +39,13 @@ for every draw, from the plant's seed.
 
 The attitude estimate errs too (EKF2 against SIH in the reference: about 1 deg in roll and pitch,
 a few degrees of heading, wandering over seconds): a small body-frame rotation, one Gauss-Markov
-process per axis (``attitude_drift_deg``, ``attitude_drift_tau_s``), so that the estimated attitude
-is ``q_true (x) exp(err / 2)``. The body rates are the gyro's, the truth.
+process per axis (``attitude_drift_deg``, ``attitude_drift_tau_s``) about a constant bias
+(``attitude_bias_deg``), so that the estimated attitude is ``q_true (x) exp(err / 2)``. EKF2's
+heading on SIH is biased: +2.9, +2.4, +2.1 and +5.4 deg (mean in the air) in the reference's four
+flights, so px4-sih's yaw bias is their median, 2.7 deg; PX4 flies on the estimate, so the true
+acceleration is turned by it, an error that rotates with the spiral and that no integrator
+removes. (Roll and pitch biases, 0.4 / 0.7 deg, are left out: EKF2's accelerometer-bias states
+absorb them.) The body rates are the gyro's, the truth.
 """
 from __future__ import annotations
 
@@ -83,7 +88,8 @@ class Estimator:
         self._att_std = tuple(math.radians(float(v)) for v in ad)
         self._att_tau = tuple(float(v) for v in cfg["attitude_drift_tau_s"])
         self.error_att = [float(rng.normal(0.0, s)) if s > 0 else 0.0 for s in self._att_std]
-        self.error_q = _small_rotation(self.error_att)
+        self._att_bias = tuple(math.radians(float(v)) for v in cfg["attitude_bias_deg"])
+        self.error_q = _small_rotation(self._attitude_error())
         # start converged: the error at a draw near the drift
         self.error_p = list(self._drift)
         # ekf2: the measurement variances, the process noise, each axis's covariance (pp, pv, vv)
@@ -149,7 +155,8 @@ class Estimator:
             r = _dcm(q_true)
         fx, fy, fz = a_t[0], a_t[1], a_t[2] - _GRAVITY
         # the attitude error (body frame) in the earth frame, crossed with the specific force
-        d = self.error_att
+        d = self._attitude_error()
+        dg = self.error_att
         dx = r[0][0] * d[0] + r[0][1] * d[1] + r[0][2] * d[2]
         dy = r[1][0] * d[0] + r[1][1] * d[1] + r[1][2] * d[2]
         dz = r[2][0] * d[0] + r[2][1] * d[1] + r[2][2] * d[2]
@@ -188,7 +195,7 @@ class Estimator:
                 ex, ey, ez = (k * (uy * rv[2] - uz * rv[1]), k * (uz * rv[0] - ux * rv[2]),
                               k * (ux * rv[1] - uy * rv[0]))
                 for j in (0, 1, 2):             # into the body frame: R^T d_earth
-                    d[j] += r[0][j] * ex + r[1][j] * ey + r[2][j] * ez
+                    dg[j] += r[0][j] * ex + r[1][j] * ey + r[2][j] * ez
         self._step_attitude(dt_s)
         self._t = t_s
 
@@ -237,8 +244,13 @@ class Estimator:
                 phi = math.exp(-dt_s / self._att_tau[i])
                 ea[i] = phi * ea[i] + std * math.sqrt(1.0 - phi * phi) * self._normal()
                 moved = True
-        if moved:
-            self.error_q = _small_rotation(ea)
+        if moved or any(self._att_bias):
+            self.error_q = _small_rotation(self._attitude_error())
+
+    def _attitude_error(self) -> list[float]:
+        """The attitude estimate's error (body frame, rad): its bias plus its wander."""
+        b, e = self._att_bias, self.error_att
+        return [b[0] + e[0], b[1] + e[1], b[2] + e[2]]
 
     def attitude(self, q) -> tuple[float, float, float, float]:
         """The estimated attitude of the true one: q (x) error_q (body-frame error)."""

@@ -25,7 +25,8 @@ Keys (all optional; ``docs/plant.md`` has the full table)::
                 imu_rate_hz: 250, ekf_gps_pos_noise_m: 0.9, ekf_gps_vel_noise_m_s: 0.4,
                 ekf_baro_noise_m: 3.5, ekf_process_noise_m2_s3: [6e-3, 6e-3, 2e-3],
                 ekf_tilt_gain_rad_s_m: 0.00118,
-                attitude_drift_deg: [1, 1, 3], attitude_drift_tau_s: [3, 3, 10]}
+                attitude_drift_deg: [1, 1, 3], attitude_drift_tau_s: [3, 3, 10],
+                attitude_bias_deg: [0, 0, 0]}
                                      # hil/estimator.py: PX4 EKF2-like wander of the position
     gps: {fix_at_s: 0.0, lost_at_s: null, lost_duration_s: null}
     px4: {allocation: torque_authority, gyro_cutoff_hz: 0, dgyro_cutoff_hz: 0,
@@ -115,6 +116,8 @@ SCENARIO_SCHEMA: dict = {
                                        doc="ekf2: attitude correction per GPS velocity innovation"),
         "attitude_drift_deg": Field(list, length=3, item=Field(float, min=0.0, max=30.0), default=[1.0, 1.0, 3.0],
                                     doc="[roll, pitch, yaw] std of the attitude estimate's wander"),
+        "attitude_bias_deg": Field(list, length=3, item=Field(float, min=-30.0, max=30.0), default=[0.0, 0.0, 0.0],
+                                   doc="[roll, pitch, yaw] constant error of the attitude estimate"),
         "attitude_drift_tau_s": Field(list, length=3, item=Field(float, min=0.1, max=1e4),
                                       default=[3.0, 3.0, 10.0], doc="their correlation times"),
     },

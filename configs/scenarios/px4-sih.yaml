@@ -26,6 +26,8 @@ estimator:
   imu_rate_hz: 250.0
   attitude_drift_deg: [0.90, 0.94, 2.84]
   attitude_drift_tau_s: [2.35, 2.17, 5.44]
+  # EKF2's heading on SIH is biased in every reference flight (+2.1 to +5.4 deg mean in the air)
+  attitude_bias_deg: [0.0, 0.0, 2.7]
 # PX4's control allocation on SIH's rotor geometry (motor commands, PX4's desaturation) and the
 # rate loop's filtering: IMU_GYRO_CUTOFF 40, IMU_DGYRO_CUTOFF 20, MC_YAW_TQ_CUTOFF 2 Hz.
 px4: {allocation: geometry, gyro_cutoff_hz: 40.0, dgyro_cutoff_hz: 20.0, yaw_torque_cutoff_hz: 2.0}
