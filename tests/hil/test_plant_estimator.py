@@ -129,9 +129,9 @@ EKF2_VAR_PP = (0.042, 0.042, 0.087)
 
 
 def _estimator_at_hover(overrides: dict, seconds: float = 120.0, seed: int = 0):
-    """The px4-sih estimator alone, the vehicle hovering level: errors every 20 ms after 10 s."""
+    """The px4-sih-ekf2 estimator alone, the vehicle hovering level: errors every 20 ms after 10 s."""
     from hil.estimator import Estimator
-    cfg = {**load_scenario("px4-sih")["estimator"], **overrides}
+    cfg = {**load_scenario("px4-sih-ekf2")["estimator"], **overrides}
     est = Estimator(cfg, np.random.default_rng(seed))
     dt, rows = 0.004, []
     for k in range(int(seconds / dt)):
@@ -142,7 +142,7 @@ def _estimator_at_hover(overrides: dict, seconds: float = 120.0, seed: int = 0):
 
 
 def test_ekf2_the_velocity_estimate_errs_slowly_as_ekf2s_does():
-    # GIVEN px4-sih's estimator (ekf2) WHEN the vehicle hovers, over 3 seeds
+    # GIVEN px4-sih-ekf2's estimator WHEN the vehicle hovers, over 3 seeds
     stds, taus, shares = [], [], []
     for seed in range(3):
         _, a = _estimator_at_hover({}, seconds=90.0, seed=seed)
@@ -185,7 +185,7 @@ def test_ekf2_the_tilt_correction_bounds_the_wander():
 
 
 def test_ekf2_the_filter_covariance_is_ekf2s():
-    # GIVEN the px4-sih estimator WHEN it has run half a minute THEN each axis's velocity variance,
+    # GIVEN the px4-sih-ekf2 estimator WHEN it has run half a minute THEN each axis's velocity variance,
     # and the horizontal position variance, are within 30 % of what EKF2 logged in the reference
     # (the gains follow from them; vertically only the baro is fused, GPS height is not, so the
     # position variance is larger than EKF2's)
