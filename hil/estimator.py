@@ -31,8 +31,11 @@ Two fusions (``fusion``):
   filter's covariance is the one EKF2 logs in the reference (``estimator_states``: velocity variance
   0.0095 / 0.0097 / 0.0072 m^2/s^2, position 0.042 / 0.042 / 0.087 m^2 against 6e-3 / 6e-3 / 2e-3
   here; EKF2_ACC_NOISE alone gives 1.2e-3, the rest is its attitude uncertainty). The velocity the
-  companion is sent then errs as PX4's does (reference: 0.17 / 0.27 / 0.16 m/s std, correlation
-  times 3.4-3.8 s).
+  companion is sent then errs nearly as PX4's does (reference: 0.17 / 0.27 / 0.16 m/s std,
+  correlation times 3.4-3.8 s; here 0.15 / 0.16 / 0.15 at hover). Each GPS velocity innovation
+  also levels the attitude estimate (EKF2's tilt correction, ``ekf_tilt_gain_rad_s_m``: the
+  steady-state gain of a tilt / velocity / position filter with EKF2_GYR_NOISE and EKF2_ACC_NOISE).
+  Used by the ``px4-sih-ekf2`` scenario (docs/plant.md: why ``px4-sih`` keeps ``loop``).
 
 The filter keeps the error (e_p, e_v) and the plant reports ``truth + error``. Seeded: one generator
 for every draw, from the plant's seed.
@@ -42,7 +45,7 @@ a few degrees of heading, wandering over seconds): a small body-frame rotation, 
 process per axis (``attitude_drift_deg``, ``attitude_drift_tau_s``) about a constant bias
 (``attitude_bias_deg``), so that the estimated attitude is ``q_true (x) exp(err / 2)``. EKF2's
 heading on SIH is biased: +2.9, +2.4, +2.1 and +5.4 deg (mean in the air) in the reference's four
-flights, so px4-sih's yaw bias is their median, 2.7 deg; PX4 flies on the estimate, so the true
+flights, so the px4-sih scenarios' yaw bias is their median, 2.7 deg; PX4 flies on the estimate, so the true
 acceleration is turned by it, an error that rotates with the spiral and that no integrator
 removes. (Roll and pitch biases, 0.4 / 0.7 deg, are left out: EKF2's accelerometer-bias states
 absorb them.) The body rates are the gyro's, the truth.
