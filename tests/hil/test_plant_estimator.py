@@ -204,3 +204,26 @@ def test_ekf2_is_seeded():
     _, b = _estimator_at_hover({}, seconds=15.0, seed=5)
     _, c = _estimator_at_hover({}, seconds=15.0, seed=6)
     assert np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_the_heading_estimate_is_biased_as_ekf2s_on_sih():
+    # GIVEN px4-sih (EKF2's heading on SIH: +2.1 to +5.4 deg off in the reference's four flights)
+    from companion.core import quaternion as quat
+    from hil.estimator import Estimator
+    cfg = load_scenario("px4-sih")["estimator"]
+    est = Estimator(cfg, np.random.default_rng(0))
+    yaws = []
+    for k in range(int(60.0 / 0.004)):
+        est.update((k + 1) * 0.004, 0.004)
+        if k % 25 == 0:
+            yaws.append(math.degrees(quat.yaw_of(np.array(est.attitude((1.0, 0.0, 0.0, 0.0))))))
+    # THEN the estimated heading of a vehicle pointing north sits 2.7 deg east of it on average
+    assert 1.5 < float(np.mean(yaws)) < 4.0, np.mean(yaws)
+    # AND without the bias it wanders about zero
+    est0 = Estimator({**cfg, "attitude_bias_deg": [0.0, 0.0, 0.0]}, np.random.default_rng(0))
+    yaws0 = []
+    for k in range(int(60.0 / 0.004)):
+        est0.update((k + 1) * 0.004, 0.004)
+        if k % 25 == 0:
+            yaws0.append(math.degrees(quat.yaw_of(np.array(est0.attitude((1.0, 0.0, 0.0, 0.0))))))
+    assert abs(float(np.mean(yaws)) - float(np.mean(yaws0)) - 2.7) < 0.05
