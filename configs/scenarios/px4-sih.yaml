@@ -10,8 +10,10 @@ autopilot: px4
 seed: 0
 home: {lat_deg: 47.397743, lon_deg: 8.545594, alt_m: 489.4}   # SIH_LOC_LAT0 / LON0 / H0
 # EKF2's estimate between SIH's truth and everything that reads the position (hil/estimator.py);
-# the schema's defaults are matched to this reference's estimate-minus-truth.
-estimator: {enabled: true}
+# the schema's defaults are matched to this reference's estimate-minus-truth. EKF2's heading on SIH
+# is biased in every reference flight (+2.1 to +5.4 deg, mean in the air): 2.7 deg, their median.
+# px4-sih-ekf2 is this scenario with EKF2's structure in the estimator (docs/plant.md).
+estimator: {enabled: true, attitude_bias_deg: [0.0, 0.0, 2.7]}
 # PX4's control allocation on SIH's rotor geometry (motor commands, PX4's desaturation) and the
 # rate loop's filtering: IMU_GYRO_CUTOFF 40, IMU_DGYRO_CUTOFF 20, MC_YAW_TQ_CUTOFF 2 Hz.
 px4: {allocation: geometry, gyro_cutoff_hz: 40.0, dgyro_cutoff_hz: 20.0, yaw_torque_cutoff_hz: 2.0}
