@@ -5,7 +5,8 @@ Used by ``companion tune`` (the tuning cost, docs/tuning.md) and ``companion com
 Dask worker on any machine can evaluate a condition: a condition is a JSON-able dict
 
     {"index", "vehicle": <vehicle-file mapping>, "trajectory": <trajectory spec>,
-     "disturbance": <disturbance spec>, "seed", "rate_pos_hz", "duration_s", "draw": {...}}
+     "disturbance": <disturbance spec>, "seed", "rate_pos_hz", "latency_s", "duration_s",
+     "draw": {...}}
 
 The draws (:data:`DEFAULT_SPREAD`, all seeded by one ``mc_seed``, recorded in the study and the
 gain file):
@@ -13,9 +14,10 @@ gain file):
 - mass ``x U(0.8, 1.2)``; linear and angular drag ``x logU(0.5, 2)``; inertia ``x logU(0.8, 1.25)``
   (the same factor on the three axes, so the body stays rigid); motor time constant: the file's
   ``+ U(0, 0.03)`` s;
-- telemetry latency as the position loop's sample-and-hold: ``rate_pos_hz`` one of 100, 62.5, 50
-  Hz (a position that is 15, 24 or 30 ms old on average when it is acted on). The core simulator
-  has no transport-delay hook; this is the delay the public API can vary;
+- telemetry latency ``latency_s``: ``U(0, 0.04)`` s, the age of the position, velocity and
+  attitude the companion acts on (the simulator's delay line, ``simulate(latency_s=...)``, on its
+  1 ms physics steps), on top of the position loop's own sample-and-hold; the position loop runs
+  at ``rate_pos_hz`` (a list to draw from; by default the gain files' 100 Hz only);
 - wind: the disturbance file (its square-wave wind and control noise, seeded) plus a steady wind
   of ``U(0, 3)`` N in a random horizontal direction from a random start in (0, 10) s;
 - the noise seed of the disturbance, one per condition.
@@ -40,7 +42,8 @@ DEFAULT_SPREAD: dict[str, Any] = {
     "drag_factor": [0.5, 2.0],            # log-uniform
     "inertia_factor": [0.8, 1.25],        # log-uniform
     "motor_tau_add_s": [0.0, 0.03],       # uniform, added to the file's motor_tau_s
-    "rate_pos_hz": [100.0, 62.5, 50.0],   # one of (sample-and-hold latency 15 / 24 / 30 ms)
+    "rate_pos_hz": [100.0],               # one of (the gain files' rate)
+    "latency_s": [0.0, 0.04],             # uniform telemetry latency
     "wind_n": [0.0, 3.0],                 # uniform magnitude of a steady horizontal wind
     "wind_start_s": [0.0, 10.0],          # uniform
 }
@@ -89,6 +92,7 @@ def draw_conditions(vehicle_mapping: Mapping[str, Any], runs: list[tuple[dict, M
         heading = float(rng.uniform(0.0, 2.0 * math.pi))
         start = float(rng.uniform(*spread["wind_start_s"]))
         seed = int(rng.integers(0, 2 ** 31 - 1))
+        latency = float(rng.uniform(*spread["latency_s"]))
         traj, disturbance = runs[i % len(runs)]
         dist = {k: v for k, v in dict(disturbance).items() if k != "notes"}
         force = [wind * math.cos(heading), wind * math.sin(heading), 0.0]
@@ -98,12 +102,13 @@ def draw_conditions(vehicle_mapping: Mapping[str, Any], runs: list[tuple[dict, M
             dist["constant_wind"] = dict(base, force_n=[float(a) + b for a, b in zip(f0, force)])
         else:
             dist["constant_wind"] = {"force_n": force, "t_start_s": start, "t_end_s": None}
-        draw.update(rate_pos_hz=rate, wind_n=wind, wind_heading_deg=math.degrees(heading),
-                    wind_start_s=start)
+        draw.update(rate_pos_hz=rate, latency_s=latency, wind_n=wind,
+                    wind_heading_deg=math.degrees(heading), wind_start_s=start)
         dur = float(traj["duration_s"]) if duration_s is None else min(float(duration_s),
                                                                        float(traj["duration_s"]))
         out.append({"index": i, "vehicle": veh, "trajectory": dict(traj), "disturbance": dist,
-                    "seed": seed, "rate_pos_hz": rate, "duration_s": dur, "draw": draw})
+                    "seed": seed, "rate_pos_hz": rate, "latency_s": latency, "duration_s": dur,
+                    "draw": draw})
     return out
 
 
@@ -148,7 +153,8 @@ def evaluate(condition: Mapping[str, Any], position: Mapping[str, Any], attitude
     try:
         r = sim.simulate(vehicle, traj, position, attitude, condition["disturbance"],
                          duration_s=condition["duration_s"], rate_pos_hz=condition["rate_pos_hz"],
-                         seed=int(condition["seed"]), loop=loop)
+                         seed=int(condition["seed"]), loop=loop,
+                         latency_s=float(condition.get("latency_s", 0.0)))
     except sim.SimulationDiverged as e:
         return {**out, "cost": DIVERGED_COST, "iae": math.nan, "effort": math.nan,
                 "itae": math.nan, "diverged": f"at {e.t_s:.2f} s: {e.reason}"}

@@ -301,6 +301,7 @@ class Search:
     progress: bool = True
     log: object = print
     mc: dict = field(default_factory=dict)          # how the conditions were drawn (recorded)
+    incumbent: bool = True      # enqueue the shipped gains (configs/gains/) as each stage's trial 0
 
 
 def gain_space(att: dict, fractional: bool) -> tuple[list[Param], dict]:
@@ -346,14 +347,22 @@ def _sampler(kind: str, seed: int, batch: int):
                                       multivariate=True, constant_liar=True)
 
 
+def submit_set(client, conditions: list, position: dict, attitude: dict, loop: dict,
+               effort_weight: float) -> list:
+    """One gain set on every condition, submitted: the futures of :func:`montecarlo.evaluate`.
+    The search (:func:`run_stage`, per trial) and the held-out check (:func:`evaluate_on_set`)
+    both cost a gain set with this and :func:`_summarise`: one cost function."""
+    return [client.submit(montecarlo.evaluate, c, position, attitude, loop, effort_weight,
+                          pure=False) for c in conditions]
+
+
 def evaluate_on_set(client, conditions: list, position: dict, attitude: dict, loop: dict,
                     effort_weight: float, bar=None) -> dict:
     """One gain set on every condition, in parallel: the mean cost, IAE, effort and ITAE, how
     many runs diverged, and which workers evaluated."""
     from distributed import as_completed
 
-    futures = [client.submit(montecarlo.evaluate, c, position, attitude, loop, effort_weight,
-                             pure=False) for c in conditions]
+    futures = submit_set(client, conditions, position, attitude, loop, effort_weight)
     return _summarise(_collect(futures, as_completed, bar))
 
 
@@ -387,19 +396,30 @@ def _bar(total: int, desc: str, enabled: bool):
 
 
 def run_stage(search: Search, stage: str, space: list[Param], x0: dict, make_spec,
-              fixed: dict | None = None) -> dict:
+              fixed: dict | None = None, incumbent: dict | None = None) -> dict:
     """One Optuna study: ``make_spec(params)`` -> position spec, evaluated on every condition;
     ``search.trials`` completed trials in the study (counting those of earlier or other runs).
-    Returns the best trial's params, spec, summary and the study's provenance."""
+    The first trials are ``incumbent`` (the shipped gains' parameters, when given: the best found
+    is then never worse than them on this set) and the start point ``x0``; the bounds are widened
+    to hold the incumbent where it lies outside them. Returns the best trial's params, spec,
+    summary and the study's provenance."""
     import optuna
     from distributed import as_completed
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
+    if incumbent:
+        space = [Param(p.name, min(p.lo, incumbent[p.name]), max(p.hi, incumbent[p.name]), p.log)
+                 for p in space]
+    starts = [dict(incumbent)] if incumbent else []
+    if not starts or any(abs(x0[k] - starts[0][k]) > 1e-12 * abs(x0[k]) for k in x0):
+        starts.append(dict(x0))
     dists = {p.name: optuna.distributions.FloatDistribution(p.lo, p.hi, log=p.log) for p in space}
     key = {"stage": stage, "conditions": search.conditions, "attitude": search.attitude,
            "loop": search.loop, "fixed": fixed, "space": [vars(p) for p in space], "x0": x0,
            "effort_weight": search.effort_weight, "sampler": search.sampler, "seed": search.seed,
            "batch": search.batch}
+    if incumbent:
+        key["incumbent"] = incumbent
     name = f"{search.study_prefix or search.vehicle_name}-{stage}-{_digest(key)}"
     study = optuna.create_study(study_name=name, storage=search.storage, direction="minimize",
                                 sampler=_sampler(search.sampler, search.seed, search.batch),
@@ -425,20 +445,19 @@ def run_stage(search: Search, stage: str, space: list[Param], x0: dict, make_spe
     try:
         while done < search.trials:
             if done == 0 and not study.trials:
-                study.enqueue_trial({k: float(v) for k, v in x0.items()})
-                k = 1            # the start point alone, then the sampler's batches
+                for start in starts:
+                    study.enqueue_trial({k: float(v) for k, v in start.items()})
+                k = min(len(starts), search.trials)   # the starts alone, then the sampler's batches
             else:
                 k = min(search.batch, search.trials - done)
             trials = [study.ask(dists) for _ in range(k)]
             futures, owner = [], {}
             try:
                 for tr in trials:
-                    spec = make_spec(tr.params)
-                    for c in search.conditions:
-                        f = search.client.submit(montecarlo.evaluate, c, spec, search.attitude,
-                                                 search.loop, search.effort_weight, pure=False)
-                        futures.append(f)
-                        owner[f.key] = tr.number
+                    fs = submit_set(search.client, search.conditions, make_spec(tr.params),
+                                    search.attitude, search.loop, search.effort_weight)
+                    futures += fs
+                    owner.update((f.key, tr.number) for f in fs)
                 results: dict[int, list] = {tr.number: [] for tr in trials}
                 for f in as_completed(futures):
                     results[owner[f.key]].append(f.result())
@@ -464,15 +483,43 @@ def run_stage(search: Search, stage: str, space: list[Param], x0: dict, make_spe
         bar.close()
     best = study.best_trial
     spec = make_spec(best.params)
+    first = study.trials[0] if study.trials else None
+    is_incumbent = bool(incumbent) and best.number == 0
     found = {"stage": stage, "params": dict(best.params), "spec": spec, "cost": float(best.value),
              "iae": best.user_attrs.get("iae"), "effort": best.user_attrs.get("effort"),
              "diverged": best.user_attrs.get("diverged"), "trial": best.number,
              "study": name, "storage": search.storage, "trials": done,
-             "workers": sorted(workers)}
+             "workers": sorted(workers), "incumbent": is_incumbent,
+             "incumbent_cost": (float(first.value) if incumbent and first is not None
+                                and first.value is not None else None)}
+    if incumbent and found["incumbent_cost"] is not None:
+        search.log(f"    the shipped gains (trial #0): cost {found['incumbent_cost']:.3f}; "
+                   + ("the best found" if is_incumbent else
+                      f"the best found is {found['incumbent_cost'] - best.value:.3f} lower"))
     search.log(f"    best trial #{best.number} of {done}: cost {best.value:.3f} (IAE "
                f"{found['iae']:.3f} m s, effort {found['effort']:.1f} m^2/s^3, "
                f"{found['diverged']} of {m} diverged): {spec}")
     return found
+
+
+def shipped_params(vehicle_name: str, name: str, space: list[Param], search: Search) -> dict | None:
+    """The searched parameters of the shipped ``configs/gains/[<vehicle>-]<name>.yaml`` (the
+    incumbent a search starts from), or None when there is none, it is another controller type,
+    or its attitude or loop section is not the search's (its cost would not be comparable)."""
+    prefix = "" if vehicle_name == "paper" else f"{vehicle_name}-"
+    path = config.CONFIG_DIR / "gains" / f"{prefix}{name}.yaml"
+    if not path.is_file():
+        return None
+    g = config.load_gains(path)
+    pos = g["position"]
+    want = {"pid": "pid", "fopid": "fopid", "fopid-splane": "fopid-splane"}[name]
+    if (pos.get("type") != want or g["attitude"] != search.attitude
+            or dict(g["loop"]) != dict(search.loop)
+            or any(not isinstance(pos.get(p.name), (int, float)) for p in space)):
+        search.log(f"    {path.name}: not comparable with this search (type, attitude or loop); "
+                   "not enqueued")
+        return None
+    return {p.name: float(pos[p.name]) for p in space}
 
 
 def load_runs(vehicle_name: str) -> list[tuple[dict, dict]]:
@@ -511,6 +558,9 @@ def tune(vehicle_name: str, design: str, search_args: dict, log=print) -> dict:
     ulim = POS_OUTPUT_LIMIT[vehicle_name]
     prov = {}
 
+    def incumbent(name, space):
+        return shipped_params(vehicle_name, name, space, search) if search.incumbent else None
+
     def measured(stage, spec):
         bar = _bar(len(conds), stage, search.progress)
         try:
@@ -537,20 +587,23 @@ def tune(vehicle_name: str, design: str, search_args: dict, log=print) -> dict:
         space, x0 = gain_space(att, True)
         prov["fopid"] = run_stage(search, "fopid", space, x0,
                                   lambda p: fopid_spec(p["kp"], p["ki"], p["kd"], p["lam"],
-                                                       p["mu"], ulim))
+                                                       p["mu"], ulim),
+                                  incumbent=incumbent("fopid", space))
         fopid = prov["fopid"]["spec"]
         log("[4] PID, Monte-Carlo search:")
         space, x0 = gain_space(att, False)
         prov["pid"] = run_stage(search, "pid", space, x0,
-                                lambda p: pid_spec(p["kp"], p["ki"], p["kd"], ulim))
+                                lambda p: pid_spec(p["kp"], p["ki"], p["kd"], ulim),
+                                incumbent=incumbent("pid", space))
         pid = prov["pid"]["spec"]
 
     log("[5] FOPID-S-plane, the FOPID frozen, Monte-Carlo search of k1, k2, ks:")
     space, x0 = splane_space(fopid, ulim)
+    # the shipped S-plane term, on the FOPID of step 3 (the shipped FOPID when step 3 kept it)
     prov["fopid-splane"] = run_stage(
         search, "splane", space, x0,
         lambda p: dict(fopid, type="fopid-splane", k1=_r(p["k1"]), k2=_r(p["k2"]), ks=_r(p["ks"])),
-        fixed=fopid)
+        fixed=fopid, incumbent=incumbent("fopid-splane", space))
     fs = prov["fopid-splane"]["spec"]
     log(f"    {time.perf_counter() - t0:.0f} s")
     return {"attitude": att, "attitude_why": why, "pid": pid, "fopid": fopid, "fopid-splane": fs,
@@ -572,6 +625,10 @@ def _provenance_lines(found: dict, name: str, argv: list[str]) -> list[str]:
                      f"{p['storage']}")
         lines.append(f"# Budget: {p['trials']} trials x {mc['n']} Monte-Carlo conditions; best "
                      f"trial #{p['trial']}")
+        if p.get("incumbent_cost") is not None:
+            lines.append("# Trial #0 was the gains shipped before this run, cost "
+                         f"{p['incumbent_cost']:.4f}"
+                         + (": the search found nothing better" if p.get("incumbent") else ""))
     else:
         lines.append(f"# Design: {p['design']}")
     each = f"{mc['duration_s']:g} s each" if mc["duration_s"] else "their full length"
@@ -756,6 +813,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a running Dask scheduler [a local cluster]")
     ap.add_argument("--workers", type=_count, default=None,
                     help="local cluster: worker processes [one per core]")
+    ap.add_argument("--no-incumbent", action="store_true",
+                    help="do not enqueue the shipped gains (configs/gains/) as each search's "
+                         "first trial")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--json", action="store_true", help="the last line of stdout is JSON")
     out = ap.add_mutually_exclusive_group()
@@ -798,7 +858,7 @@ def main(argv=None) -> int:
                    "trials": args.trials, "batch": args.batch, "effort_weight": args.effort_weight,
                    "study_prefix": args.study, "progress": not args.no_progress,
                    "conditions": args.conditions, "mc_seed": args.mc_seed,
-                   "duration_s": args.duration}
+                   "duration_s": args.duration, "incumbent": not args.no_incumbent}
     log = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
     if args.bench:
         if args.scheduler:

@@ -17,6 +17,14 @@ multiple of ``rate_pos_hz``):
   (``Mixer``, held between attitude steps);
 - ``physics_hz`` (default 1000, at least 1000): one RK4 step of :class:`Quadrotor`.
 
+Telemetry latency (``latency_s``, default 0): the companion acts on a vehicle state that is
+``latency_s`` old (MAVLink transport, the autopilot's estimator and the companion's queue). The
+position loop and the rate feed-forward see position, velocity and attitude through a pure delay
+line of ``round(latency_s * physics_hz)`` physics steps (``dt_s = 1 / physics_hz``); before the
+run has lasted that long they see the start state (the vehicle was at rest there). The attitude
+loop stands in for the flight controller's and sees the true state; the scores (eq. 22) are of the
+true state. The latency used, on the physics step grid, is recorded in the result.
+
 The vehicle starts at rest, level, rotors at hover speed, at ``start_m``: by default the
 trajectory's declared vehicle start (an attribute ``start_m`` when the trajectory has one; the
 paper's eq. 21 run starts at the origin), else the trajectory's first point. The model's ground
@@ -165,6 +173,7 @@ class SimResult:
     max_thrust_n: float
     disturbance: dict[str, Any] = field(default_factory=dict)   # seeds and spec (replayable)
     off_grid_steps: dict[str, int] = field(default_factory=dict)
+    latency_s: float = 0.0           # telemetry latency the position loop saw (physics-step grid)
 
     @property
     def error(self) -> np.ndarray:
@@ -232,13 +241,16 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
              rate_pos_hz: float = 100.0, rate_att_hz: float = 500.0, physics_hz: float = 1000.0,
              seed: int = 0, progress: Callable[[float], None] | None = None, *,
              loop: Mapping[str, Any] | LoopSettings | None = None, start_m=None,
-             ground_z_m: float | None = 0.0, diverge_error_m: float = DIVERGE_ERROR_M) -> SimResult:
+             ground_z_m: float | None = 0.0, diverge_error_m: float = DIVERGE_ERROR_M,
+             latency_s: float = 0.0) -> SimResult:
     """Fly ``trajectory`` with the two controllers on ``vehicle``; see the module docstring.
 
     ``disturbance``: a disturbance-file mapping (built here with ``seed``), a built
     ``disturbance.Disturbance``, or None (still air). ``duration_s``: None for the trajectory's.
     ``progress(fraction)`` is called about every 1 % of the run and with 1.0 at the end.
     ``diverge_error_m``: a position error beyond it stops the run (:class:`SimulationDiverged`).
+    ``latency_s``: telemetry latency (s, >= 0) of the state the position loop acts on, rounded to
+    whole physics steps (module docstring).
     Raises ``ValueError`` for bad arguments, :class:`SimulationDiverged` if the vehicle diverges.
     """
     if duration_s is None:
@@ -251,6 +263,10 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
             raise ParameterError(name, "a number > 0", v)
     if physics_hz < 1000.0:
         raise ParameterError("physics_hz", "at least 1000", physics_hz)
+    if not (isinstance(latency_s, (int, float)) and not isinstance(latency_s, bool)
+            and math.isfinite(latency_s) and 0.0 <= latency_s <= 1.0):
+        raise ParameterError("latency_s", "a number in [0, 1] (s)", latency_s)
+    n_lat = int(round(float(latency_s) * physics_hz))
     n_att = _ratio(rate_att_hz, rate_pos_hz, "rate_att_hz / rate_pos_hz")
     n_phys = _ratio(physics_hz, rate_att_hz, "physics_hz / rate_att_hz")
     dt_pos, dt_att, dt_phys = 1.0 / rate_pos_hz, 1.0 / rate_att_hz, 1.0 / physics_hz
@@ -314,7 +330,8 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
             max_thrust_n=float(vehicle.max_thrust_n),
             disturbance=dist.describe(),
             off_grid_steps={"position": int(pos_ctrl.off_grid_steps),
-                            "attitude": int(att_ctrl.off_grid_steps)})
+                            "attitude": int(att_ctrl.off_grid_steps)},
+            latency_s=n_lat / float(physics_hz))
 
     # the reference, and (with feed-forward) the body rate of the attitude that realises the
     # reference acceleration alone (differential flatness), differenced over one position step
@@ -331,10 +348,15 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
             wx, wy, wz = error_vector_fast(q_refs[k + 1], q_refs[k])
             omega_ffs_earth[k] = _rotate_f(q_refs[k], wx / dt_pos, wy / dt_pos, wz / dt_pos)
 
+    # the delay line of the telemetry: a ring of the states after the last n_lat + 1 physics
+    # steps; the slot written next (seen_head) holds the one n_lat steps old
+    seen_line = [x] * (n_lat + 1) if n_lat else None
+    seen_head, seen_size = 0, n_lat + 1
     for k in range(n_rows):
         t = k * dt_pos
         ref = refs[k]
-        wff = None if omega_ffs_earth[k] is None else feedforward_body(x[6:10], omega_ffs_earth[k], rate_max)
+        xs = x if seen_line is None else seen_line[seen_head]    # what the companion sees
+        wff = None if omega_ffs_earth[k] is None else feedforward_body(xs[6:10], omega_ffs_earth[k], rate_max)
         p = x[0:3]
         v = x[3:6]
         ex, ey, ez = ref.p[0] - p[0], ref.p[1] - p[1], ref.p[2] - p[2]
@@ -343,7 +365,8 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
                                         f"(limit {diverge_error_m:g} m)", result(len(rec["t"])) if rec["t"] else None)
         npos = pos_noise(t, dt_pos)
         try:
-            cmd = ploop.update(ref.p, ref.v, ref.a, ref.yaw, p, v, dt_pos, accel_offset=npos, q=x[6:10])
+            cmd = ploop.update(ref.p, ref.v, ref.a, ref.yaw, xs[0:3], xs[3:6], dt_pos,
+                               accel_offset=npos, q=xs[6:10])
         except ValueError as e:  # non-finite state from the model
             raise SimulationDiverged(t, str(e), result(len(rec["t"])) if rec["t"] else None) from None
         wind = wind_force(t, dt_pos)
@@ -389,8 +412,14 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
                 raise SimulationDiverged(ta, str(e), result(len(rec["t"]))) from None
             tq = (tx, ty, tz)
             c1, c2, c3, c4 = rotor_speeds_f(thrust, tx, ty, tz)
-            for _ in range(n_phys):
-                x = step_flat(x, c1, c2, c3, c4, dt_phys, fwx, fwy, fwz)
+            if seen_line is None:
+                for _ in range(n_phys):
+                    x = step_flat(x, c1, c2, c3, c4, dt_phys, fwx, fwy, fwz)
+            else:
+                for _ in range(n_phys):
+                    x = step_flat(x, c1, c2, c3, c4, dt_phys, fwx, fwy, fwz)
+                    seen_line[seen_head] = x
+                    seen_head = (seen_head + 1) % seen_size
         if not math.isfinite(math.fsum(x)):
             raise SimulationDiverged(t + dt_pos, "non-finite vehicle state", result(len(rec["t"])))
 

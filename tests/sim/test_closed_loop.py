@@ -148,6 +148,45 @@ def test_a_diverging_vehicle_is_reported_with_the_time_and_the_run_so_far():
     assert float(np.linalg.norm(e.partial.error[-1])) < 3.0
 
 
+def test_with_telemetry_latency_the_position_loop_acts_on_the_state_that_old():
+    # GIVEN a PID Z410 on the 5 m spiral, once without latency, once with 20 ms (two position steps)
+    traj, veh, g, dist = load("spiral", "z410", "z410-pid", "paper")
+    kw = dict(loop=g["loop"], duration_s=4.0, seed=5)
+    r0 = sim.simulate(veh, traj, g["position"], g["attitude"], dist, **kw)
+    r0b = sim.simulate(veh, traj, g["position"], g["attitude"], dist, latency_s=0.0, **kw)
+    r2 = sim.simulate(veh, traj, g["position"], g["attitude"], dist, latency_s=0.02, **kw)
+    # THEN no latency is the simulator as it was: the same run, bit for bit
+    np.testing.assert_array_equal(r0.p, r0b.p)
+    np.testing.assert_array_equal(r0.pos_terms["p"], r0b.pos_terms["p"])
+    assert r0.latency_s == 0.0 and r2.latency_s == pytest.approx(0.02)
+    # AND with 20 ms the proportional term at step k is kp times the error to the position the
+    # vehicle had two steps (20 ms) earlier; before that, to the start position
+    kp = g["position"]["kp"]
+    seen = np.vstack([r2.p[:1], r2.p[:1], r2.p[:-2]])
+    np.testing.assert_allclose(r2.pos_terms["p"], kp * (r2.p_ref - seen), rtol=0, atol=1e-9)
+    assert not np.allclose(r2.pos_terms["p"], kp * (r2.p_ref - r2.p), atol=1e-6)
+    # AND the scores are of the true position
+    e = np.abs(r2.p_ref - r2.p)
+    np.testing.assert_allclose(r2.metrics.iae, np.sum(0.5 * (e[1:] + e[:-1]) * 0.01, axis=0),
+                               rtol=1e-9)
+    # AND a latency off the 1 ms physics grid is rounded onto it; a negative one is refused
+    r = sim.simulate(veh, traj, g["position"], g["attitude"], dist, latency_s=0.0123,
+                     **dict(kw, duration_s=0.2))
+    assert r.latency_s == pytest.approx(0.012)
+    with pytest.raises(ValueError, match="latency_s"):
+        sim.simulate(veh, traj, g["position"], g["attitude"], dist, latency_s=-0.01, **kw)
+
+
+def test_a_long_telemetry_latency_costs_tracking():
+    # GIVEN the shipped FOPID-S-plane Z410 on the spiral in still air
+    traj, veh, g, dist = load("spiral", "z410", "z410-fopid-splane", "none")
+    kw = dict(loop=g["loop"], duration_s=15.0)
+    iae = [sim.simulate(veh, traj, g["position"], g["attitude"], dist, latency_s=lat,
+                        **kw).metrics.iae_total for lat in (0.0, 0.04, 0.15)]
+    # THEN it tracks worse the older the state it acts on
+    assert iae[0] < iae[1] < iae[2]
+
+
 def test_rates_that_are_not_integer_multiples_are_refused():
     traj, veh, g, dist = load("spiral", "z410", "z410-pid", "none")
     with pytest.raises(ValueError, match="integer multiple"):

@@ -95,3 +95,38 @@ def test_the_benchmark_gets_the_same_result_on_one_and_two_workers(capsys):
     assert r["same_result"] and runs[0]["best_cost"] == runs[1]["best_cost"]
     assert all(x["wall_s"] > 0 and x["worker_cpu_s"] > 0 and "load average" in x["load_before"]
                for x in runs)
+
+
+def test_the_search_starts_from_the_shipped_gains_and_costs_them_as_the_held_out_check_does(
+        two_workers, tmp_path, capsys):
+    storage = f"sqlite:///{tmp_path / 'studies.sqlite3'}"
+    addr = two_workers.scheduler_address
+    common = ["--vehicle", "z410", "--conditions", "2", "--duration", "2", "--scheduler", addr,
+              "--no-progress"]
+    # WHEN the Z410 is tuned (FOPID, PID and S-plane term all searched) with a tiny budget
+    assert tune.main(common + ["--trials", "2", "--batch", "2", "--storage", storage,
+                               "--out", str(tmp_path / "gains")]) == 0
+    # AND the shipped gain files are costed by the held-out check on the same Monte-Carlo set
+    capsys.readouterr()
+    assert tune.main(common + ["--evaluate", "z410-pid,z410-fopid,z410-fopid-splane",
+                               "--json"]) == 0
+    held = {r["gains"]: r["cost"] for r in
+            json.loads(capsys.readouterr().out.strip().splitlines()[-1])["results"]}
+    studies = {s.study_name.split("-")[1]: s.study_name
+               for s in optuna.get_all_study_summaries(storage)}
+    assert set(studies) == {"fopid", "pid", "splane"}
+    for stage, name in (("fopid", "z410-fopid"), ("pid", "z410-pid"),
+                        ("splane", "z410-fopid-splane")):
+        study = optuna.load_study(study_name=studies[stage], storage=storage)
+        first = study.trials[0]
+        shipped = config.load_gains(name)["position"]
+        # THEN each study's first trial is the shipped file's parameters
+        assert first.params == {k: float(shipped[k]) for k in first.params}, stage
+        # AND its cost is exactly what the held-out check gives the shipped file on that set
+        assert first.value == held[name], stage
+        # AND the best of the study is at most that
+        assert study.best_value <= first.value
+    # AND the written file says what the shipped gains cost in the search
+    text = (tmp_path / "gains" / "z410-fopid-splane.yaml").read_text(encoding="utf-8")
+    assert re.search(r"# Trial #0 was the gains shipped before this run, cost %.4f"
+                     % held["z410-fopid-splane"], text)
