@@ -316,6 +316,10 @@ def build(rec: Recording, controller: str | None = None, config_file: str | None
         data = meta["settings"]
         settings_from, file = f"{rec.dir / 'meta.json'}", str(rec.dir / "meta.json")
     ctl_name = controller or meta["controller"]
+    # the gain file as flown, when the log has it (flights since it was recorded); else the
+    # preset of that name in this checkout
+    flown = rec.dir / cli_fly.GAINS_IN_LOG
+    gains_ref = str(flown) if controller is None and flown.is_file() else ctl_name
     cfg = st.service_settings(data, connect_url="replay://" + str(rec.dir),
                               duration_s=meta.get("duration_s"), inner_loop=meta.get("inner_loop"),
                               rate_hz=None if config_file is not None else meta.get("control_rate_hz"),
@@ -325,11 +329,11 @@ def build(rec: Recording, controller: str | None = None, config_file: str | None
     cfg.attempt_marker = None
     trajectory = config.load_trajectory(meta["trajectory"])
     vehicle = config.load_vehicle(meta["vehicle"])
-    gains = cli_fly._gains_file_sections(ctl_name, cfg.control_rate_hz)
+    gains = cli_fly._gains_file_sections(gains_ref, cfg.control_rate_hz)
     setup = cli_fly.FlightSetup(file, data, meta["trajectory"], trajectory, ctl_name, gains,
                                 meta["vehicle"], vehicle, cfg.connect_url, meta.get("scenario") or "")
     hover_guess = vehicle.hover_thrust_norm if cfg.hover_thrust_norm is None else cfg.hover_thrust_norm
-    gains_file = config.resolve_preset("gains", ctl_name)
+    gains_file = config.resolve_preset("gains", gains_ref)
     try:
         loop_ctl, att_loop, term_names = cli_fly.build_loops(setup, cfg.step_s, cfg.limits,
                                                              min(max(hover_guess, 0.1), 0.9))

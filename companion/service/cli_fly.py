@@ -132,6 +132,10 @@ class FlightSetup:
     scenario: str
 
 
+#: the copy of the gain file flown, in each flight's log directory
+GAINS_IN_LOG = "gains.yaml"
+
+
 def _gains_file_sections(name: str, rate_hz: float) -> dict:
     """The gain file's checked sections (``position``, ``attitude``, ...) at the control rate."""
     return config.load_gains(name, rate_pos_hz=rate_hz, rate_att_hz=rate_hz)
@@ -369,6 +373,9 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
     say = say or _sayer()
     log = FlightLog(pr.log_root, FlightService.csv_columns(pr.term_names))
     say(f"flight log: {log.dir}")
+    # the gain file as flown (replay uses it: a retuned preset must not change an old flight)
+    log.write_text(GAINS_IN_LOG, Path(config.resolve_preset("gains", setup.controller_name))
+                   .read_text(encoding="utf-8"))
     plant = None
     started = time.time()
     meta = {"trajectory": setup.trajectory_name, "controller": setup.controller_name,

@@ -15,7 +15,9 @@
                    loses at most about a second of them;
 - ``summary.json`` at the end (IAE per axis by eq. 22, RMS, maximum error, duration, failsafes),
                    written atomically (temp file + rename); ``meta.json`` at the start (inputs,
-                   seed, versions).
+                   seed, versions); ``gains.yaml`` at the start: the gain file flown, as it was
+                   (``companion replay`` uses it, so that a retuned preset does not change the
+                   controller of an old flight).
 """
 from __future__ import annotations
 
@@ -226,11 +228,15 @@ class FlightLog:
         self.closed = False
 
     def write_json(self, name: str, data: dict) -> Path:
+        return self.write_text(name, json.dumps(data, indent=2, default=_json_default,
+                                                allow_nan=False) + "\n")
+
+    def write_text(self, name: str, text: str) -> Path:
+        """``name`` in the flight's directory, written atomically (temp file, fsync, rename)."""
         path = self.dir / name
         tmp = path.with_suffix(path.suffix + ".tmp")
         with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(data, f, indent=2, default=_json_default, allow_nan=False)
-            f.write("\n")
+            f.write(text)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)

@@ -60,6 +60,9 @@ def test_companion_fly_spiral_flies_the_whole_40_s_simulated_spiral_lands_and_ex
     t_track = cols["t_s"][cols["phase"] == 4]
     assert out["tracked_s"] == pytest.approx(float(t_track[-1] - t_track[0]))
     assert json.loads((flight / "summary.json").read_text())["iae"] == out["iae"]
+    # and the gain file flown, as it was (replay uses it)
+    assert (flight / "gains.yaml").read_text() == (
+        REPO / "configs" / "gains" / f"{out['controller']}.yaml").read_text()
     kinds = {e["event"] for e in events(flight)}
     assert {"connected", "mode", "phase", "landed"} <= kinds
     from pymavlink import mavutil

@@ -1,6 +1,7 @@
 """The flight's fast control step holds to the array implementation it replaced, to 1e-12.
 
-``tests/data/flight_step/reference.npz`` holds, for ``z410-fopid-splane`` with both inner loops,
+``tests/data/flight_step/reference.npz`` holds, for ``z410-fopid-splane`` (the copy beside it, as the
+gain file was then) with both inner loops,
 each step's SET_ATTITUDE_TARGET fields and flight-log row over a whole 3 s flight (hold,
 transition, tracking, end hold) as :func:`companion.bench.flight_step_callable` replayed it at
 35f73f6, when ``companion/service/step.py``, ``setpoint.py`` and ``recorder.py`` computed on numpy
@@ -18,6 +19,9 @@ import pytest
 from companion import bench
 
 REFERENCE = Path(__file__).resolve().parents[1] / "data" / "flight_step" / "reference.npz"
+#: the gain file the reference was computed with (configs/gains/z410-fopid-splane.yaml at 35f73f6;
+#: the preset has been retuned since)
+GAINS = REFERENCE.parent / "z410-fopid-splane.yaml"
 
 
 def _flat(fields: dict) -> list[float]:
@@ -30,7 +34,7 @@ def test_the_fast_flight_step_gives_the_array_implementations_setpoints_and_log_
     ref = np.load(REFERENCE)
     want_fields, want_rows = ref[f"{inner_loop}_fields"], ref[f"{inner_loop}_rows"]
     # GIVEN the whole flight step replaying the same 3 s flight
-    fn, info = bench.flight_step_callable("z410-fopid-splane", inner_loop, flight_s=3.0)
+    fn, info = bench.flight_step_callable(str(GAINS), inner_loop, flight_s=3.0)
     assert info["replayed_steps"] == len(want_rows)
     # WHEN each step is computed
     out = [fn() for _ in range(info["replayed_steps"])]

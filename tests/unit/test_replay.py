@@ -120,7 +120,8 @@ def test_replay_never_opens_a_connection(monkeypatch):
 # ------------------------------------------------------------------------------------------------
 
 def _gains(tmp_path, mutate) -> Path:
-    data = yaml.safe_load((REPO / "configs" / "gains" / "z410-fopid-splane.yaml").read_text())
+    # the gains the flight was flown with (its log's copy; the preset may have been retuned since)
+    data = yaml.safe_load((FLIGHTS / "spiral" / "gains.yaml").read_text())
     mutate(data)
     p = tmp_path / "changed.yaml"
     p.write_text(yaml.safe_dump(data))
@@ -162,6 +163,27 @@ def test_a_changed_proportional_gain_diverges_when_the_error_first_moves(tmp_pat
 # ------------------------------------------------------------------------------------------------
 # the command line: --json, provenance, figures
 # ------------------------------------------------------------------------------------------------
+
+def test_replay_flies_the_gain_file_in_the_flight_log_not_todays_preset(tmp_path):
+    # GIVEN a copy of a flight whose log's gains.yaml (the gains flown) has another kp than the
+    # preset of the same name in configs/gains/
+    d = tmp_path / "flight"
+    shutil.copytree(FLIGHTS / "spiral", d)
+    data = yaml.safe_load((d / "gains.yaml").read_text())
+    data["position"]["kp"] *= 1.2
+    (d / "gains.yaml").write_text(yaml.safe_dump(data))
+    # WHEN it is replayed without --controller
+    run = replay(d)
+    # THEN the log's gain file is used: the setpoints part from the recording, and it says so
+    assert _compare(run, quat_angle_rad=1e-5, thrust=1e-5).first_divergence_s is not None
+    assert run.provenance.gains_file == str(d / "gains.yaml")
+    assert run.provenance.controller_from == "meta.json"
+    # AND without a gains.yaml (flights logged before it was written) the preset is used
+    (d / "gains.yaml").unlink()
+    run = replay(d)
+    assert run.provenance.gains_file.endswith("z410-fopid-splane.yaml")
+    assert str(d) not in run.provenance.gains_file
+
 
 def test_json_last_line_has_exactly_the_documented_keys_and_says_which_config(tmp_path):
     proc = run_cli(FLIGHTS / "spiral", "--json", "--out", tmp_path / "fig")

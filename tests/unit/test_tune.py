@@ -116,10 +116,14 @@ def test_the_monte_carlo_set_is_seeded_and_drawn_inside_its_spread():
             v["inertia"][2] / nominal.inertia[2])          # one factor: still a rigid body
         assert 0.0 <= v["motor_tau_s"] - nominal.motor_tau_s <= sp["motor_tau_add_s"][1]
         assert cond["rate_pos_hz"] in sp["rate_pos_hz"]
+        # AND the telemetry latency is drawn inside its spread and recorded with the draws
+        assert sp["latency_s"][0] <= cond["latency_s"] <= sp["latency_s"][1]
+        assert cond["draw"]["latency_s"] == cond["latency_s"]
         w = np.hypot(*cond["disturbance"]["constant_wind"]["force_n"][:2])
         assert sp["wind_n"][0] <= w <= sp["wind_n"][1]
         # AND the paper disturbance of the training run is kept under the added wind
         assert cond["disturbance"]["control_noise"]["sigma_pos_m_s2"] == 2.0
+    assert len({x["latency_s"] for x in a}) == len(a)      # drawn, not one value
     # AND the conditions take the training runs in turn, never the test scenario
     assert [x["trajectory"] for x in a[:2]] == [t["trajectory"] for t in tune.TRAINING["paper"]]
 
