@@ -626,8 +626,9 @@ def _provenance_lines(found: dict, name: str, argv: list[str]) -> list[str]:
         lines.append(f"# Budget: {p['trials']} trials x {mc['n']} Monte-Carlo conditions; best "
                      f"trial #{p['trial']}")
         if p.get("incumbent_cost") is not None:
-            lines.append("# Trial #0 was the gains shipped before this run, cost "
-                         f"{p['incumbent_cost']:.4f}"
+            what = ("the S-plane term shipped before this run, on this FOPID"
+                    if name == "fopid-splane" else "the gains shipped before this run")
+            lines.append(f"# Trial #0 was {what}, cost {p['incumbent_cost']:.4f}"
                          + (": the search found nothing better" if p.get("incumbent") else ""))
     else:
         lines.append(f"# Design: {p['design']}")

@@ -182,8 +182,9 @@ def test_a_long_telemetry_latency_costs_tracking():
     traj, veh, g, dist = load("spiral", "z410", "z410-fopid-splane", "none")
     kw = dict(loop=g["loop"], duration_s=15.0)
     iae = [sim.simulate(veh, traj, g["position"], g["attitude"], dist, latency_s=lat,
-                        **kw).metrics.iae_total for lat in (0.0, 0.04, 0.15)]
-    # THEN it tracks worse the older the state it acts on
+                        **kw).metrics.iae_total for lat in (0.0, 0.08, 0.15)]
+    # THEN it tracks worse the older the state it acts on, from 80 ms on (below that, in still
+    # air, a little delay can even lower the IAE: docs/tuning.md)
     assert iae[0] < iae[1] < iae[2]
 
 

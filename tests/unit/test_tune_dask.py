@@ -128,5 +128,5 @@ def test_the_search_starts_from_the_shipped_gains_and_costs_them_as_the_held_out
         assert study.best_value <= first.value
     # AND the written file says what the shipped gains cost in the search
     text = (tmp_path / "gains" / "z410-fopid-splane.yaml").read_text(encoding="utf-8")
-    assert re.search(r"# Trial #0 was the gains shipped before this run, cost %.4f"
-                     % held["z410-fopid-splane"], text)
+    assert re.search(r"# Trial #0 was the S-plane term shipped before this run, on this FOPID, "
+                     r"cost %.4f" % held["z410-fopid-splane"], text)
