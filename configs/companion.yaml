@@ -37,6 +37,13 @@ hover_thrust:
   initial_norm: null        # null: read MPC_THR_HOVER (PX4) / MOT_THST_HOVER (ArduPilot)
   filter_tau_s: 0.1
   thrust_lag_s: 0.04
+outer_loop:                 # options of the outer loop beyond the paper's law (docs/design.md)
+  force_observer:           # eq. 7's unmodelled force (drag, wind, mass) estimated and fed forward
+    enabled: false          # --force-observer on|off overrides
+    bandwidth_hz: 1.0
+    limit_m_s2: 4.0         # largest estimate (norm)
+    rate_limit_m_s3: 20.0   # fastest change of the estimate
+    vertical: false         # false: the hover-thrust estimate alone corrects the vertical
 failsafe:
   position_max_age_s: 0.3   # stale telemetry: older than this -> level at hover thrust, then HOLD
   attitude_max_age_s: 0.2

@@ -30,6 +30,12 @@ Gain-file layout this module reads (``configs/gains/*.yaml``): ``position`` and 
 controller specs for ``controllers.build`` (3 channels each; position output in m/s^2, attitude
 output in rad/s^2); ``loop`` as above; ``rates`` (optional) ``rate_pos_hz`` / ``rate_att_hz``.
 
+``force_observer`` (a :class:`~companion.core.force_observer.ForceObserverConfig`, default None:
+off, as in the paper) runs the external-force observer at the position rate on the model's
+velocity and attitude and the thrust commanded at the previous position step, and feeds its
+estimate forward (``accel_offset``; frozen on a step after a position-loop limit acted); its
+estimate is recorded (``SimResult.force_obs``, nan when off).
+
 Pure: no files, no clocks; randomness only from the disturbance, seeded with ``seed`` (recorded in
 the result). The inner loops run on plain floats (the model's ``step_flat`` and the mixer's
 ``rotor_speeds_f``); numpy arrays are built once at the end.
@@ -45,6 +51,7 @@ import numpy as np
 from companion.core import controllers, disturbance as disturbance_mod, metrics
 from companion.core.attitude_loop import AttitudeLoop, error_vector_fast
 from companion.core.errors import ParameterError
+from companion.core.force_observer import thrust_accel
 from companion.core.mixer import Mixer
 from companion.core.position_loop import THRUST_PROJECTIONS, PositionLoop
 from companion.core.quadrotor import Quadrotor
@@ -67,6 +74,7 @@ LOOP_DEFAULTS: dict[str, Any] = {
     "yaw_weight": 1.0,
 }
 _ZERO3 = (0.0, 0.0, 0.0)
+_NAN3 = (math.nan,) * 3
 #: a run whose position error grows beyond this (m) is stopped as diverged
 DIVERGE_ERROR_M = 1000.0
 
@@ -165,6 +173,8 @@ class SimResult:
     max_thrust_n: float
     disturbance: dict[str, Any] = field(default_factory=dict)   # seeds and spec (replayable)
     off_grid_steps: dict[str, int] = field(default_factory=dict)
+    # (N, 3) the force observer's estimate (its negative is fed forward), m/s^2; nan: off
+    force_obs: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @property
     def error(self) -> np.ndarray:
@@ -232,13 +242,15 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
              rate_pos_hz: float = 100.0, rate_att_hz: float = 500.0, physics_hz: float = 1000.0,
              seed: int = 0, progress: Callable[[float], None] | None = None, *,
              loop: Mapping[str, Any] | LoopSettings | None = None, start_m=None,
-             ground_z_m: float | None = 0.0, diverge_error_m: float = DIVERGE_ERROR_M) -> SimResult:
+             ground_z_m: float | None = 0.0, diverge_error_m: float = DIVERGE_ERROR_M,
+             force_observer=None) -> SimResult:
     """Fly ``trajectory`` with the two controllers on ``vehicle``; see the module docstring.
 
     ``disturbance``: a disturbance-file mapping (built here with ``seed``), a built
     ``disturbance.Disturbance``, or None (still air). ``duration_s``: None for the trajectory's.
     ``progress(fraction)`` is called about every 1 % of the run and with 1.0 at the end.
     ``diverge_error_m``: a position error beyond it stops the run (:class:`SimulationDiverged`).
+    ``force_observer``: a ``ForceObserverConfig`` (module docstring) or None.
     Raises ``ValueError`` for bad arguments, :class:`SimulationDiverged` if the vehicle diverges.
     """
     if duration_s is None:
@@ -271,6 +283,8 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
     aloop = AttitudeLoop(att_ctrl, vehicle.inertia, lim.rate_max_rad_s, yaw_weight=lim.yaw_weight)
     mixer = Mixer(vehicle)
     model = Quadrotor(vehicle, ground_z_m=ground_z_m)
+    obs = None if force_observer is None else force_observer.build(vehicle.g)
+    weight = vehicle.mass_kg * vehicle.g
 
     p0 = _start_point(trajectory, start_m)
     x = model.pack(model.hover_state(p=p0, yaw=float(trajectory.sample(0.0).yaw)))
@@ -279,7 +293,8 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
     # recorded rows (plain lists; arrays at the end)
     rec: dict[str, list] = {k: [] for k in (
         "t", "p_ref", "v_ref", "a_ref", "yaw_ref", "p", "v", "q", "omega", "q_d", "thrust_n",
-        "accel_cmd", "torque_nm", "rotors", "wind", "noise_pos", "noise_att", "sat", "att_sat")}
+        "accel_cmd", "torque_nm", "rotors", "wind", "noise_pos", "noise_att", "sat", "att_sat",
+        "force_obs")}
     pos_terms: dict[str, list] = {}
     att_terms: dict[str, list] = {}
 
@@ -308,6 +323,7 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
             torque_nm=arr["torque_nm"], rotors_rad_s=arr["rotors"], wind_n=arr["wind"],
             noise_pos=arr["noise_pos"], noise_att=arr["noise_att"],
             saturated=np.array(rec["sat"][:rows], dtype=bool),
+            force_obs=arr["force_obs"].reshape(-1, 3),
             att_saturated=np.array(rec["att_sat"][:rows], dtype=bool),
             metrics=m, seed=seed, vehicle=vehicle.name, rate_pos_hz=float(rate_pos_hz),
             rate_att_hz=float(rate_att_hz), physics_hz=float(physics_hz), loop=lim,
@@ -342,8 +358,20 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
             raise SimulationDiverged(t, f"position error {math.sqrt(ex * ex + ey * ey + ez * ez):.1f} m "
                                         f"(limit {diverge_error_m:g} m)", result(len(rec["t"])) if rec["t"] else None)
         npos = pos_noise(t, dt_pos)
+        force = _NAN3
+        if obs is not None:
+            if k > 0:       # the thrust of the last position step acted since (in newtons: hover m g)
+                qw, qx, qy, qz = x[6:10]
+                tax, tay, taz = thrust_accel(thrust, weight, vehicle.g, qw, qx, qy, qz)
+                force = obs.update(v[0], v[1], v[2], tax, tay, taz, dt_pos, frozen=cmd.saturated)
+            else:
+                force = obs.estimate
+            nx, ny, nz = npos.tolist()
+            offset = (nx - force[0], ny - force[1], nz - force[2])
+        else:
+            offset = npos
         try:
-            cmd = ploop.update(ref.p, ref.v, ref.a, ref.yaw, p, v, dt_pos, accel_offset=npos, q=x[6:10])
+            cmd = ploop.update(ref.p, ref.v, ref.a, ref.yaw, p, v, dt_pos, accel_offset=offset, q=x[6:10])
         except ValueError as e:  # non-finite state from the model
             raise SimulationDiverged(t, str(e), result(len(rec["t"])) if rec["t"] else None) from None
         wind = wind_force(t, dt_pos)
@@ -369,6 +397,7 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
         rec["noise_pos"].append(npos)
         rec["noise_att"].append(na)
         rec["sat"].append(cmd.saturated)
+        rec["force_obs"].append(force)
         rec["att_sat"].append(aloop.saturated)
         for name, val in cmd.terms_f.items():
             pos_terms.setdefault(name, []).append(val)

@@ -68,6 +68,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "trajectory's p, v, a (the baseline of `companion bench fly`)")
     p.add_argument("--scenario", default=None, metavar="NAME|FILE",
                    help="bundled plant's scenario [companion.yaml: connection.plant_scenario]")
+    p.add_argument("--force-observer", choices=("on", "off"), default=None,
+                   help="feed forward the estimated unmodelled force (drag, wind, mass) "
+                        "[companion.yaml: outer_loop.force_observer.enabled]")
     p.add_argument("--json", action="store_true",
                    help="the last line of stdout is the summary as one JSON object")
     p.add_argument("--attempt-marker", default=None, metavar="FILE",
@@ -275,7 +278,8 @@ def prepare(args) -> Prepared:
     data = setup.settings_data
     cfg = st.service_settings(data, connect_url=setup.connect_url or "udpin://127.0.0.1:0",
                               duration_s=args.duration, inner_loop=args.inner_loop,
-                              rate_hz=args.rate_hz, file=setup.settings_file)
+                              rate_hz=args.rate_hz, file=setup.settings_file,
+                              force_observer_override=getattr(args, "force_observer", None))
     cfg.origin = data["origin"]
     cfg.setpoints = getattr(args, "setpoints", "attitude") or "attitude"
     cfg.attempt_marker = attempt_marker_path(args)
@@ -367,7 +371,8 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
     data = setup.settings_data
     simulated = not setup.connect_url
     say = say or _sayer()
-    log = FlightLog(pr.log_root, FlightService.csv_columns(pr.term_names))
+    log = FlightLog(pr.log_root,
+                    FlightService.csv_columns(pr.term_names, cfg.force_observer is not None))
     say(f"flight log: {log.dir}")
     plant = None
     started = time.time()
@@ -429,6 +434,7 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
                "hover_thrust_norm": hover, "loop": stats, "simulated": simulated,
                "connect": cfg.connect_url, "vehicle": setup.vehicle_name,
                "inner_loop": cfg.inner_loop, "setpoints": cfg.setpoints,
+               "force_observer": cfg.force_observer.as_dict() if cfg.force_observer else None,
                "wall_s": round(time.time() - started, 2)}
     log.write_json("summary.json", summary)
     return summary

@@ -62,6 +62,8 @@ class ServiceSettings:
     # clean landing; while it exists the service refuses to arm (exit 6): the operator gate that
     # stops a restarted service from arming a vehicle on its own
     attempt_marker: str | None = None
+    # outer_loop.force_observer (companion.core.force_observer.ForceObserverConfig); None: off
+    force_observer: object | None = None
 
     @property
     def step_s(self) -> float:

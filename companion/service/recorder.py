@@ -86,11 +86,15 @@ def _term(name: str):
     return get
 
 
-def columns(term_names: tuple[str, ...]) -> "ColumnList":
+def columns(term_names: tuple[str, ...], force_observer: bool = False) -> "ColumnList":
     """The flight log's columns. ``t_s``: trajectory time while tracking (nan otherwise, so that
     ``companion report`` and the metrics see the tracking part only); ``t_phase_s``: time in the
     phase's own reference (negative during the transition); ``t_loop_s``: control-grid time since
-    the loop started; ``q_d_*``: the attitude the setpoint steers to after the tilt gate."""
+    the loop started; ``q_d_*``: the attitude the setpoint steers to after the tilt gate.
+    ``force_observer``: the flight has one (``outer_loop.force_observer.enabled``): its estimate
+    ``force_obs_*_m_s2`` (the unmodelled specific force; ``-`` it is fed forward) and its
+    ``force_obs_state`` (0 reset / not fusing, 1 fusing, 2 frozen: a limit acted); a flight
+    without one has the columns it always had."""
     cols = [
         Column(("t_s",), lambda r: (r.info.t if r.tracking else math.nan,)),
         Column(("t_phase_s",), lambda r: (r.info.t,)),
@@ -124,6 +128,9 @@ def columns(term_names: tuple[str, ...]) -> "ColumnList":
         Column(("thrust_limited",), lambda r: (int(r.setp.thrust_limited),)),
         Column(("saturated",), lambda r: (int(bool(_cmd(r, "saturated", False))),)),
     ]
+    if force_observer:
+        cols += [_per_axis("force_obs_{}_m_s2", lambda r: r.info.force_f),
+                 Column(("force_obs_state",), lambda r: (r.info.observer_state,))]
     return ColumnList(cols)
 
 
@@ -156,10 +163,11 @@ class Recorder:
     """Events and rows of one flight into a :class:`companion.service.flightlog.FlightLog`-shaped
     log (``None``: nothing is written). A writer that fails once is turned off, never raised."""
 
-    def __init__(self, log, term_names: tuple[str, ...], say: Callable[[str], None]):
+    def __init__(self, log, term_names: tuple[str, ...], say: Callable[[str], None],
+                 force_observer: bool = False):
         self.log = log
         self.say = say
-        self.columns = columns(term_names)
+        self.columns = columns(term_names, force_observer)
         self.events_on = log is not None
         self.rows_on = log is not None
 

@@ -83,15 +83,17 @@ class FlightService(Sequencer, FailsafeActions):
         self.notifier = notifier or SdNotifier({})
         self.say = say or (lambda text: None)
         self.term_names = term_names
+        observer = settings.force_observer
         self.control = ControlStep(position_loop, mass_kg, g, settings.limits,
                                    setpoints=settings.setpoints, inner_loop=settings.inner_loop,
-                                   attitude_loop=attitude_loop)
+                                   attitude_loop=attitude_loop,
+                                   force_observer=observer.build(g) if observer else None)
         self.telemetry = Telemetry(settings.hover_filter_tau_s)
         self.refs = FlightReference(trajectory, settings.step_s, settings.duration_s, settings.origin)
         self.machine = FlightMachine(listener=self._entered)
         self.owner = Ownership(getattr(link, "autopilot", "px4"))
         self.marker = AttemptMarker(settings.attempt_marker)
-        self.recorder = rec.Recorder(log, term_names, self.say)
+        self.recorder = rec.Recorder(log, term_names, self.say, observer is not None)
         self.stats = StepStats()
         self.failsafes: list[dict] = []
         self.verdict: Verdict | None = None   # the failsafe being handled (the first one raised)
@@ -122,8 +124,8 @@ class FlightService(Sequencer, FailsafeActions):
         return self.refs.home
 
     @staticmethod
-    def csv_columns(term_names: tuple[str, ...]) -> list[str]:
-        return rec.header(rec.columns(term_names))
+    def csv_columns(term_names: tuple[str, ...], force_observer: bool = False) -> list[str]:
+        return rec.header(rec.columns(term_names, force_observer))
 
     def _entered(self, old: State, event: Event, new: State) -> None:
         """After each transition of the machine: the entry actions, then wake who waits."""
@@ -248,7 +250,10 @@ class FlightService(Sequencer, FailsafeActions):
         if due is not None:
             self.machine.fire(due)
         ref = self.refs.at(self.machine.state, self._grid_k)
-        return self.control.compute(self.snap, ref, self._hover_norm(), self.cfg.step_s)
+        # the force observer learns only while the autopilot flies our thrust (as the hover
+        # estimate does); a takeover or a failsafe stops the stream or levels (no observer)
+        return self.control.compute(self.snap, ref, self._hover_norm(), self.cfg.step_s,
+                                    observe=self.machine.state in HOVER_FUSED)
 
     def _update_hover(self, setp) -> None:
         """Fuse the vertical response (only while the autopilot flies our thrust)."""

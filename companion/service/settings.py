@@ -82,6 +82,23 @@ SCHEMA: dict = {
         "thrust_lag_s": Field(float, min=0.0, max=0.5, default=0.04,
                               doc="thrust-to-acceleration lag modelled before fusing (motors)"),
     },
+    "outer_loop": {
+        "force_observer": {
+            "enabled": Field(bool, default=False,
+                             doc="estimate eq. 7's unmodelled force (drag, wind, a wrong mass) from "
+                                 "the velocity and the thrust sent, and feed it forward "
+                                 "(companion.core.force_observer); --force-observer overrides"),
+            "bandwidth_hz": Field(float, min=0.05, max=10.0, default=1.0,
+                                  doc="first-order bandwidth of the estimate"),
+            "limit_m_s2": Field(float, min=0.0, max=10.0, default=4.0,
+                                doc="largest norm of the estimate"),
+            "rate_limit_m_s3": Field(float, min=0.1, max=200.0, default=20.0,
+                                     doc="fastest change of the estimate (norm of its rate)"),
+            "vertical": Field(bool, default=False,
+                              doc="estimate the down axis too; false: the hover-thrust estimate "
+                                  "alone corrects the vertical"),
+        },
+    },
     "failsafe": {
         "position_max_age_s": Field(float, min=0.02, max=5.0, default=0.3),
         "attitude_max_age_s": Field(float, min=0.01, max=5.0, default=0.2),
@@ -114,9 +131,20 @@ def load(path: str | Path | None = None) -> dict:
     return load_config(Path(path) if path is not None else DEFAULT_PATH, SCHEMA)
 
 
+def force_observer(data: dict, override: str | None = None):
+    """The force observer's settings (``ForceObserverConfig``) if it is on, else None; ``override``
+    ("on" / "off", the command line's ``--force-observer``) beats ``enabled``."""
+    from companion.core.force_observer import ForceObserverConfig
+
+    fo = dict(data["outer_loop"]["force_observer"])
+    enabled = fo.pop("enabled")
+    on = enabled if override is None else override == "on"
+    return ForceObserverConfig(**fo) if on else None
+
+
 def service_settings(data: dict, *, connect_url: str, duration_s: float | None = None,
                      inner_loop: str | None = None, rate_hz: float | None = None,
-                     file: str = "companion.yaml"):
+                     file: str = "companion.yaml", force_observer_override: str | None = None):
     """ServiceSettings (SI) from a checked mapping, with command-line overrides."""
     from companion.service.service import ServiceSettings
 
@@ -151,6 +179,7 @@ def service_settings(data: dict, *, connect_url: str, duration_s: float | None =
         thrust_lag_s=ht["thrust_lag_s"],
         estimate_timeout_s=fl["estimate_timeout_s"],
         duration_s=duration_s,
+        force_observer=force_observer(data, force_observer_override),
     )
 
 

@@ -8,7 +8,11 @@ service calls and that ``companion bench step`` and ``companion replay`` are to 
    (:class:`companion.service.setpoint.NonFiniteSetpoint`; the service then levels and holds);
 2. Fig. 2's outer loop (:mod:`companion.core.position_loop`: one controller per axis, eq. 18 by
    default, any of eqs. 15-18), with its thrust clip in newtons set from the gate's normalised
-   limits at the live hover estimate (``thrust_{min,max}_norm * m g / hover``);
+   limits at the live hover estimate (``thrust_{min,max}_norm * m g / hover``); with a force
+   observer (:mod:`companion.core.force_observer`, ``outer_loop.force_observer``) its estimate of
+   eq. 7's unmodelled force is fed forward (``accel_offset = -d``), learnt from the measured
+   velocity and the thrust last sent, and only while ``observe`` says the autopilot flies that
+   thrust (else it is reset and nothing is fed);
 3. the hover-thrust scaling ``thrust_norm = hover * T / (m g)`` (the mass cancels);
 4. with ``inner_loop="companion"``, the paper's quaternion-error attitude loop
    (:mod:`companion.core.attitude_loop`) on the tilt-gated wanted attitude, giving body rates;
@@ -25,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.core.force_observer import thrust_accel
 from companion.service import setpoint as sp
 from companion.service.failsafe import Failsafe, Verdict, check_finite
 
@@ -54,6 +59,8 @@ class StepInfo:
     command: object | None = None            # companion.core.position_loop.PositionCommand
     q_target: tuple | np.ndarray = (math.nan,) * 4
     thrust_norm_raw: float = math.nan
+    force_f: tuple = (math.nan,) * 3         # the force observer's estimate fed (m/s^2 NED), or nan
+    observer_state: int = 0                  # OBSERVER_OFF / _ACTIVE / _FROZEN
 
     @property
     def q_d(self) -> np.ndarray | None:
@@ -63,6 +70,10 @@ class StepInfo:
     @property
     def t(self) -> float:
         return self.reference.t if self.reference is not None else math.nan
+
+
+#: the flight log's ``force_obs_state``: reset or not fusing / fusing / holding its value (saturated)
+OBSERVER_OFF, OBSERVER_ACTIVE, OBSERVER_FROZEN = 0, 1, 2
 
 
 def _finite(*arrays) -> bool:
@@ -82,7 +93,8 @@ class ControlStep:
     the core's loops, stepped here and nowhere else during a flight."""
 
     def __init__(self, position_loop, mass_kg: float, g: float, limits: sp.Limits, *,
-                 setpoints: str = "attitude", inner_loop: str = "autopilot", attitude_loop=None):
+                 setpoints: str = "attitude", inner_loop: str = "autopilot", attitude_loop=None,
+                 force_observer=None):
         self.position_loop = position_loop
         self.attitude_loop = attitude_loop
         self.mass_kg = float(mass_kg)
@@ -90,23 +102,34 @@ class ControlStep:
         self.limits = limits
         self.setpoints = setpoints
         self.rates = inner_loop == "companion" and attitude_loop is not None
+        self.observer = force_observer          # companion.core.force_observer.ForceObserver or None
+        self._sent = (math.nan, False)          # (thrust_norm, a limit acted) of the last step
 
     def reset(self) -> None:
         """Fresh controller memories (the stream starts)."""
         self.position_loop.reset()
         if self.attitude_loop is not None:
             self.attitude_loop.reset()
+        self._reset_observer()
+
+    def _reset_observer(self) -> None:
+        if self.observer is not None:
+            self.observer.reset()
+            self._sent = (math.nan, False)
 
     def level(self, yaw: float, hover_norm: float) -> tuple[sp.Setpoint, StepInfo]:
         """Level attitude at ``yaw`` and the hover thrust: what goes out when the vehicle cannot be
-        steered (stale telemetry, a failed step)."""
+        steered (stale telemetry, a failed step). The force observer starts again afterwards."""
+        self._reset_observer()
         setp = sp.make_attitude_setpoint(sp.level(yaw), hover_norm, self.limits)
         return setp, StepInfo(q_target=setp.q)
 
-    def compute(self, snap, ref: Reference, hover_norm: float, dt_s: float):
+    def compute(self, snap, ref: Reference, hover_norm: float, dt_s: float, observe: bool = False):
         """The setpoint for ``ref`` from the telemetry in ``snap`` (``p``, ``v``, ``q``, ``omega``),
         and its :class:`StepInfo`. Raises :class:`~companion.service.setpoint.UnsafeSetpoint`
-        (a :class:`~companion.core.errors.NonFiniteError` for NaN/inf) for what must not be sent."""
+        (a :class:`~companion.core.errors.NonFiniteError` for NaN/inf) for what must not be sent.
+        ``observe``: the autopilot flies the thrust this step sends (the force observer learns
+        and feeds only then)."""
         if not _finite(snap.p, snap.v, snap.q, snap.omega) or not 0.5 < math.hypot(*snap.q) < 2.0:
             bad = check_finite(position=snap.p, velocity=snap.v, attitude=snap.q,
                                angular_velocity=snap.omega)
@@ -115,6 +138,7 @@ class ControlStep:
                               f"non-finite attitude: |q| = {math.hypot(*snap.q):.3g}")
             raise sp.NonFiniteSetpoint(bad.detail)
         if self.setpoints == "position":
+            self._reset_observer()
             setp = sp.make_position_target(ref.p, ref.v, ref.a, ref.yaw)
             return setp, StepInfo(reference=ref, q_target=setp.q)
         lim = self.limits
@@ -123,7 +147,13 @@ class ControlStep:
         # its vertical priority at the top) is the same as the normalised gate's
         scale_n = weight / hover_norm                      # newtons per unit of thrust_norm
         self.position_loop.set_thrust_limits(lim.thrust_min_norm * scale_n, lim.thrust_max_norm * scale_n)
-        cmd = self.position_loop.update(ref.p, ref.v, ref.a, ref.yaw, snap.p, snap.v, dt_s)
+        obs = self.observer
+        if obs is None:
+            cmd = self.position_loop.update(ref.p, ref.v, ref.a, ref.yaw, snap.p, snap.v, dt_s)
+        else:
+            force = self._observe(snap, hover_norm, dt_s, observe)
+            cmd = self.position_loop.update(ref.p, ref.v, ref.a, ref.yaw, snap.p, snap.v, dt_s,
+                                            accel_offset=(-force[0], -force[1], -force[2]))
         # |f| = thrust / m: the mass cancels in the normalised thrust
         thrust_norm = hover_norm * cmd.thrust_n / weight
         if self.rates:
@@ -136,5 +166,26 @@ class ControlStep:
         else:
             setp = sp.make_attitude_setpoint(cmd.q_d_f, thrust_norm, lim)
             q_target = setp.q
+        if obs is None:
+            return setp, StepInfo(reference=ref, command=cmd, q_target=q_target,
+                                  thrust_norm_raw=thrust_norm)
+        self._sent = (setp.thrust_norm if observe else math.nan,
+                      cmd.saturated or setp.tilt_limited or setp.thrust_limited)
+        state = (OBSERVER_OFF if not obs.active else OBSERVER_FROZEN if obs.frozen
+                 else OBSERVER_ACTIVE)
         return setp, StepInfo(reference=ref, command=cmd, q_target=q_target,
-                              thrust_norm_raw=thrust_norm)
+                              thrust_norm_raw=thrust_norm, force_f=force, observer_state=state)
+
+    def _observe(self, snap, hover_norm: float, dt_s: float, observe: bool):
+        """The force observer's step on the thrust last sent (its estimate, m/s^2 NED); frozen if
+        a limit acted on that step; reset (zero) while the autopilot does not fly our thrust."""
+        obs = self.observer
+        thrust, limited = self._sent
+        if not observe or not math.isfinite(thrust):
+            obs.reset()
+            return obs.estimate
+        q, v = snap.q, snap.v
+        qw, qx, qy, qz = q.tolist() if type(q) is np.ndarray else q
+        ax, ay, az = thrust_accel(thrust, hover_norm, self.g, qw, qx, qy, qz)
+        vx, vy, vz = v.tolist() if type(v) is np.ndarray else v
+        return obs.update(vx, vy, vz, ax, ay, az, dt_s, frozen=limited)
