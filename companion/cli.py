@@ -199,8 +199,21 @@ def _versions() -> dict:
 # ------------------------------------------------------------------------------------------------
 
 def _settings(args) -> dict:
-    return {"duration_s": args.duration, "rate_pos_hz": args.rate_pos_hz,
-            "rate_att_hz": args.rate_att_hz, "physics_hz": args.physics_hz}
+    out = {"duration_s": args.duration, "rate_pos_hz": args.rate_pos_hz,
+           "rate_att_hz": args.rate_att_hz, "physics_hz": args.physics_hz}
+    fo = _force_observer(args)
+    if fo is not None:
+        out["force_observer"] = fo.as_dict()
+    return out
+
+
+def _force_observer(args):
+    """``sim --force-observer on``: the observer with configs/companion.yaml's parameters
+    (``outer_loop.force_observer``); None (the paper's loop) otherwise, and always for compare."""
+    if getattr(args, "force_observer", "off") != "on":
+        return None
+    from companion.service import settings as st
+    return st.force_observer(st.load(), "on")
 
 
 class Diverged(Exception):
@@ -218,7 +231,8 @@ def _simulate_one(args, scenario: Scenario, label: str):
     bar = _progress_for(args, label)
     t0 = time.perf_counter()
     try:
-        result = run_scenario(scenario, duration_s=args.duration, seed=args.seed, progress=bar)
+        result = run_scenario(scenario, duration_s=args.duration, seed=args.seed, progress=bar,
+                              force_observer=_force_observer(args))
     except SimulationDiverged as e:
         raise Diverged(scenario.controller_name, e, e.partial) from None
     finally:
@@ -485,6 +499,9 @@ def build_parser(load_fly: bool = False) -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="simulate one controller on a trajectory",
                        description="Closed-loop simulation; prints IAE (eq. 22), RMS and max error.")
     _scenario_options(p, controllers=False)
+    p.add_argument("--force-observer", choices=("on", "off"), default="off",
+                   help="feed forward the external-force observer's estimate (not the paper's "
+                        "loop; parameters: configs/companion.yaml outer_loop.force_observer) [off]")
 
     p = sub.add_parser("compare", help="the same scenario and seed for several controllers",
                        description="Table 2 analogue: IAE per axis for each controller and the "

@@ -108,8 +108,9 @@ def load_scenario(trajectory: str, vehicle: str, controller: str, disturbance: s
 
 
 def run_scenario(scenario: Scenario, *, duration_s: float | None = None, seed: int = 0,
-                 progress=None):
+                 progress=None, force_observer=None):
     """Run ``companion.core.simulate.simulate`` on a loaded scenario; returns its SimResult.
+    ``force_observer``: a ``ForceObserverConfig`` (None: off, the paper's loop).
 
     Raises ``simulate.SimulationDiverged`` when the simulated vehicle diverges.
     """
@@ -121,4 +122,4 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None, seed: i
         scenario.duration_s if duration_s is None else duration_s,
         rate_pos_hz=scenario.rate_pos_hz, rate_att_hz=scenario.rate_att_hz,
         physics_hz=scenario.physics_hz, seed=seed, progress=progress,
-        loop=scenario.gains[config.LOOP_SECTION])
+        loop=scenario.gains[config.LOOP_SECTION], force_observer=force_observer)

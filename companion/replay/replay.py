@@ -319,7 +319,8 @@ def build(rec: Recording, controller: str | None = None, config_file: str | None
     cfg = st.service_settings(data, connect_url="replay://" + str(rec.dir),
                               duration_s=meta.get("duration_s"), inner_loop=meta.get("inner_loop"),
                               rate_hz=None if config_file is not None else meta.get("control_rate_hz"),
-                              file=file)
+                              file=file, force_observer_override=None if "force_observer" not in meta
+                              else "off" if meta["force_observer"] is None else "on")
     cfg.origin = data["origin"]
     cfg.setpoints = meta.get("setpoints") or "attitude"
     cfg.attempt_marker = None
@@ -417,4 +418,5 @@ def replay(flight, controller: str | None = None, config_file: str | None = None
                      "another step than recorded")
     return ReplayRun(rec, tl, prov, v0, [(t - v0, f) for t, f in link.sent],
                      list(service.failsafes), log.events.items, log.csv.rows,
-                     FlightService.csv_columns(term_names), res.exit_code if res else None, notes)
+                     FlightService.csv_columns(term_names, cfg.force_observer is not None),
+                     res.exit_code if res else None, notes)

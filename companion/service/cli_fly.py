@@ -381,6 +381,7 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
             "settings": data, "simulated": simulated, "connect": setup.connect_url,
             "scenario": setup.scenario if simulated else None, "inner_loop": cfg.inner_loop,
             "setpoints": cfg.setpoints, "control_rate_hz": cfg.control_rate_hz,
+            "force_observer": cfg.force_observer.as_dict() if cfg.force_observer else None,
             "duration_s": args.duration, "start_utc": log.dir.name,
             "python": sys.version.split()[0], "seed": None,
             "seed_note": "the service draws no random numbers; the bundled plant's seed is its "

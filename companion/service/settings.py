@@ -133,9 +133,12 @@ def load(path: str | Path | None = None) -> dict:
 
 def force_observer(data: dict, override: str | None = None):
     """The force observer's settings (``ForceObserverConfig``) if it is on, else None; ``override``
-    ("on" / "off", the command line's ``--force-observer``) beats ``enabled``."""
+    ("on" / "off", the command line's ``--force-observer``) beats ``enabled``. A settings mapping
+    without the section (a flight recorded before it existed) has no observer."""
     from companion.core.force_observer import ForceObserverConfig
 
+    if "outer_loop" not in data:
+        return None
     fo = dict(data["outer_loop"]["force_observer"])
     enabled = fo.pop("enabled")
     on = enabled if override is None else override == "on"
