@@ -20,8 +20,10 @@ along the measured attitude's ``-z_b``), gravity and the estimate,
 
 with ``alpha = 1 - exp(-2 pi f_b dt)``: the estimate follows the measured residual acceleration
 through a first-order low-pass of bandwidth ``f_b`` (``bandwidth_hz``), and the velocity is never
-differentiated on its own (a sample of velocity telemetry that repeats makes a zero innovation
-step, the next one twice the step: their sum is the same).
+differentiated on its own. The innovation is taken only when a new velocity sample arrives
+(``fresh``), over the whole interval since the last one (the thrust of each step in it summed):
+telemetry slower than the loop (50 Hz against 100 Hz), or a stalled stream, is not mistaken for
+a force, and ``alpha`` <= 1 whatever the gap.
 
 Limits: the estimate moves at most ``rate_limit_m_s3 * dt`` per step (per vector, not per axis)
 and its norm is clipped to ``limit_m_s2``; with ``frozen=True`` (the loop's output saturates: the
@@ -81,39 +83,51 @@ class ForceObserver:
         self.dx = self.dy = self.dz = 0.0
         self.frozen = False
         self.active = False
-        self._prev: tuple[float, float, float] | None = None
+        # (velocity of the last sample, thrust velocity change and time since it)
+        self._prev: tuple[float, float, float, float, float, float, float] | None = None
 
     @property
     def estimate(self) -> tuple[float, float, float]:
         return self.dx, self.dy, self.dz
 
     def update(self, vx: float, vy: float, vz: float, ax: float, ay: float, az: float,
-               dt_s: float, frozen: bool = False) -> tuple[float, float, float]:
+               dt_s: float, frozen: bool = False, fresh: bool = True) -> tuple[float, float, float]:
         """One step: the velocity measured now (m/s, NED) and the thrust acceleration (m/s^2, NED,
-        :func:`thrust_accel`) that acted since the previous update (the thrust sent then, along
-        the attitude measured now). ``frozen``: keep the estimate (only re-anchor the prediction
-        to this velocity). A non-finite input resets the observer (nothing is fused)."""
+        :func:`thrust_accel`) that acted over the last ``dt_s`` (the thrust sent then, along the
+        attitude measured now). ``fresh``: the velocity is a new sample (False: the telemetry has
+        not changed since the last step; the step's thrust is accumulated and the innovation is
+        taken over the whole interval when the next sample comes, so a slow or stalled stream is
+        not mistaken for a force). ``frozen``: keep the estimate (only re-anchor the prediction to
+        this velocity). A non-finite input resets the observer (nothing is fused)."""
         if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(vz) and math.isfinite(ax)
                 and math.isfinite(ay) and math.isfinite(az) and math.isfinite(dt_s) and dt_s > 0.0):
             self.reset()
             return 0.0, 0.0, 0.0
         prev = self._prev
-        self._prev = (vx, vy, vz)
         self.frozen = bool(frozen)
-        if prev is None or frozen:
+        if prev is None:
+            self._prev = (vx, vy, vz, 0.0, 0.0, 0.0, 0.0)
             return self.dx, self.dy, self.dz
-        pvx, pvy, pvz = prev
+        pvx, pvy, pvz, sx, sy, sz, span = prev
+        # the velocity change the thrust and gravity explain since the last sample, and the time
+        sx, sy, sz, span = sx + ax * dt_s, sy + ay * dt_s, sz + (az + self.g) * dt_s, span + dt_s
+        if not fresh:
+            self._prev = (pvx, pvy, pvz, sx, sy, sz, span)
+            return self.dx, self.dy, self.dz
+        self._prev = (vx, vy, vz, 0.0, 0.0, 0.0, 0.0)
+        if frozen:
+            return self.dx, self.dy, self.dz
         dx, dy, dz = self.dx, self.dy, self.dz
-        if self._alpha_dt[0] != dt_s:
-            self._alpha_dt = (dt_s, -math.expm1(-2.0 * math.pi * self.bandwidth_hz * dt_s) / dt_s)
+        if self._alpha_dt[0] != span:
+            self._alpha_dt = (span, -math.expm1(-2.0 * math.pi * self.bandwidth_hz * span) / span)
         gain = self._alpha_dt[1]
-        # the innovation: measured velocity minus the one predicted over the last step
-        ix = vx - (pvx + (ax + dx) * dt_s)
-        iy = vy - (pvy + (ay + dy) * dt_s)
-        iz = vz - (pvz + (az + self.g + dz) * dt_s) if self.vertical else 0.0
+        # the innovation: measured velocity minus the one predicted over the interval
+        ix = vx - (pvx + sx + dx * span)
+        iy = vy - (pvy + sy + dy * span)
+        iz = vz - (pvz + sz + dz * span) if self.vertical else 0.0
         sx, sy, sz = gain * ix, gain * iy, gain * iz
         # rate limit (on the step as a vector), then the bound on the norm
-        smax = self.rate_limit_m_s3 * dt_s
+        smax = self.rate_limit_m_s3 * span
         sn2 = sx * sx + sy * sy + sz * sz
         if sn2 > smax * smax:
             k = smax / math.sqrt(sn2)

@@ -104,6 +104,7 @@ class ControlStep:
         self.rates = inner_loop == "companion" and attitude_loop is not None
         self.observer = force_observer          # companion.core.force_observer.ForceObserver or None
         self._sent = (math.nan, False)          # (thrust_norm, a limit acted) of the last step
+        self._position_count = -1               # the telemetry sample the observer last saw
 
     def reset(self) -> None:
         """Fresh controller memories (the stream starts)."""
@@ -188,4 +189,6 @@ class ControlStep:
         qw, qx, qy, qz = q.tolist() if type(q) is np.ndarray else q
         ax, ay, az = thrust_accel(thrust, hover_norm, self.g, qw, qx, qy, qz)
         vx, vy, vz = v.tolist() if type(v) is np.ndarray else v
-        return obs.update(vx, vy, vz, ax, ay, az, dt_s, frozen=limited)
+        fresh = snap.position_count != self._position_count
+        self._position_count = snap.position_count
+        return obs.update(vx, vy, vz, ax, ay, az, dt_s, frozen=limited, fresh=fresh)

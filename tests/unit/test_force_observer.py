@@ -216,10 +216,15 @@ def _step(observer):
                        force_observer=observer)
 
 
+_SAMPLES = iter(range(1, 10 ** 9))
+
+
 def _snap(v=(0.0, 0.0, 0.0)):
+    """A new telemetry sample (its own position_count) at rest, level, moving at ``v``."""
     from companion.service.telemetry import Snapshot
     return Snapshot(p=np.zeros(3), v=np.array(v, float), position_rx_s=0.0,
-                    q=np.array([1.0, 0.0, 0.0, 0.0]), omega=np.zeros(3), attitude_rx_s=0.0, acc_up=0.0)
+                    q=np.array([1.0, 0.0, 0.0, 0.0]), omega=np.zeros(3), attitude_rx_s=0.0, acc_up=0.0,
+                    position_count=next(_SAMPLES))
 
 
 def _ref():
@@ -351,3 +356,23 @@ def test_the_command_line_flag_beats_the_file():
         args = parser.parse_args(["--force-observer", flag, "--log-dir", os.devnull])
         pr = cli_fly.prepare(args)
         assert (pr.cfg.force_observer is not None) is want
+
+
+def test_a_velocity_sample_that_repeats_is_not_a_force_the_next_one_fuses_the_whole_interval():
+    # GIVEN a settled estimate of a constant force
+    obs = ForceObserver(1.0, 10.0, 100.0, vertical=True)
+    est, _ = _point_mass(obs, lambda t, v: (1.0, -0.5, 0.2), 5.0)
+    settled = obs.estimate
+    # WHEN the telemetry stalls for 0.4 s (the same velocity, not fresh) while the thrust acts
+    v = [0.3, -0.1, 0.0]
+    obs.reset()
+    obs.update(*v, 0.0, 0.0, -G, DT)
+    obs.dx, obs.dy, obs.dz = settled
+    a = (0.5, 0.0, -G - 0.5)
+    for _ in range(40):
+        assert obs.update(*v, *a, DT, fresh=False) == settled
+    # THEN the sample after the gap is exactly what thrust plus force made of the velocity: no
+    # innovation, the estimate stays
+    d = settled
+    v2 = [v[0] + 0.4 * (a[0] + d[0]), v[1] + 0.4 * (a[1] + d[1]), v[2] + 0.4 * (a[2] + G + d[2])]
+    np.testing.assert_allclose(obs.update(*v2, *a, 1e-9, fresh=True), settled, atol=1e-6)
