@@ -376,13 +376,13 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
     say(f"flight log: {log.dir}")
     plant = None
     started = time.time()
+    observer = cfg.force_observer.as_dict() if cfg.force_observer else None    # on: its parameters
     meta = {"trajectory": setup.trajectory_name, "controller": setup.controller_name,
             "vehicle": setup.vehicle_name, "settings_file": setup.settings_file,
             "settings": data, "simulated": simulated, "connect": setup.connect_url,
             "scenario": setup.scenario if simulated else None, "inner_loop": cfg.inner_loop,
             "setpoints": cfg.setpoints, "control_rate_hz": cfg.control_rate_hz,
-            "force_observer": cfg.force_observer.as_dict() if cfg.force_observer else None,
-            "duration_s": args.duration, "start_utc": log.dir.name,
+            "force_observer": observer, "duration_s": args.duration, "start_utc": log.dir.name,
             "python": sys.version.split()[0], "seed": None,
             "seed_note": "the service draws no random numbers; the bundled plant's seed is its "
                          "scenario's (plant_truth.csv, first row)"}
@@ -435,7 +435,7 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
                "hover_thrust_norm": hover, "loop": stats, "simulated": simulated,
                "connect": cfg.connect_url, "vehicle": setup.vehicle_name,
                "inner_loop": cfg.inner_loop, "setpoints": cfg.setpoints,
-               "force_observer": cfg.force_observer.as_dict() if cfg.force_observer else None,
+               "force_observer": observer,
                "wall_s": round(time.time() - started, 2)}
     log.write_json("summary.json", summary)
     return summary
