@@ -40,7 +40,7 @@ hover_thrust:
 outer_loop:                 # options of the outer loop beyond the paper's law (docs/design.md)
   force_observer:           # eq. 7's unmodelled force (drag, wind, mass) estimated and fed forward
     enabled: false          # --force-observer on|off overrides
-    bandwidth_hz: 1.0
+    bandwidth_hz: 3.0         # 1 Hz lags a drag turning at 0.5 rad/s by 0.2 m/s^2, 3 Hz by 0.07
     limit_m_s2: 4.0         # largest estimate (norm)
     rate_limit_m_s3: 20.0   # fastest change of the estimate
     vertical: false         # false: the hover-thrust estimate alone corrects the vertical

@@ -149,7 +149,7 @@ class ForceObserverConfig:
 
     __slots__ = ("bandwidth_hz", "limit_m_s2", "rate_limit_m_s3", "vertical")
 
-    def __init__(self, bandwidth_hz: float = 1.0, limit_m_s2: float = 4.0,
+    def __init__(self, bandwidth_hz: float = 3.0, limit_m_s2: float = 4.0,
                  rate_limit_m_s3: float = 20.0, vertical: bool = False):
         ForceObserver(bandwidth_hz, limit_m_s2, rate_limit_m_s3)        # checks the values
         self.bandwidth_hz = float(bandwidth_hz)

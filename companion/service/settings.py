@@ -88,7 +88,7 @@ SCHEMA: dict = {
                              doc="estimate eq. 7's unmodelled force (drag, wind, a wrong mass) from "
                                  "the velocity and the thrust sent, and feed it forward "
                                  "(companion.core.force_observer); --force-observer overrides"),
-            "bandwidth_hz": Field(float, min=0.05, max=10.0, default=1.0,
+            "bandwidth_hz": Field(float, min=0.05, max=10.0, default=3.0,
                                   doc="first-order bandwidth of the estimate"),
             "limit_m_s2": Field(float, min=0.0, max=10.0, default=4.0,
                                 doc="largest norm of the estimate"),

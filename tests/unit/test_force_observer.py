@@ -331,7 +331,7 @@ def test_a_missing_observer_key_takes_its_default_and_an_empty_section_is_all_de
     from companion.service import settings as st
 
     data = st.load(_settings_file(tmp_path, lambda d: d.pop("bandwidth_hz")))
-    assert data["outer_loop"]["force_observer"]["bandwidth_hz"] == 1.0
+    assert data["outer_loop"]["force_observer"]["bandwidth_hz"] == 3.0
 
 
 def test_fly_exits_2_with_one_line_for_a_wrong_observer_key(tmp_path):
@@ -376,3 +376,13 @@ def test_a_velocity_sample_that_repeats_is_not_a_force_the_next_one_fuses_the_wh
     d = settled
     v2 = [v[0] + 0.4 * (a[0] + d[0]), v[1] + 0.4 * (a[1] + d[1]), v[2] + 0.4 * (a[2] + G + d[2])]
     np.testing.assert_allclose(obs.update(*v2, *a, 1e-9, fresh=True), settled, atol=1e-6)
+
+
+def test_the_core_defaults_are_the_settings_defaults():
+    from companion.schema import validate
+    from companion.service import settings as st
+
+    schema = st.SCHEMA["outer_loop"]["force_observer"]
+    defaults = validate({}, schema, "defaults")
+    defaults.pop("enabled")
+    assert ForceObserverConfig().as_dict() == defaults
