@@ -22,8 +22,8 @@ with ``alpha = 1 - exp(-2 pi f_b dt)``: the estimate follows the measured residu
 through a first-order low-pass of bandwidth ``f_b`` (``bandwidth_hz``), and the velocity is never
 differentiated on its own. The innovation is taken only when a new velocity sample arrives
 (``fresh``), over the whole interval since the last one (the thrust of each step in it summed):
-telemetry slower than the loop (50 Hz against 100 Hz), or a stalled stream, is not mistaken for
-a force, and ``alpha`` <= 1 whatever the gap.
+telemetry slower than the loop (50 Hz against 100 Hz) is not mistaken for a force; after a gap
+longer than ``max_gap_s`` (:data:`MAX_GAP_S`, 0.1 s) the sample only re-anchors the prediction.
 
 Limits: the estimate moves at most ``rate_limit_m_s3 * dt`` per step (per vector, not per axis)
 and its norm is clipped to ``limit_m_s2``; with ``frozen=True`` (the loop's output saturates: the
@@ -50,6 +50,12 @@ def thrust_accel(thrust_norm: float, hover_norm: float, g: float, qw: float, qx:
             -s * (qw * qw - qx * qx - qy * qy + qz * qz))
 
 
+#: a velocity sample later than this after the last one only re-anchors the prediction: over a gap
+#: in the telemetry (a link or a process stalled) when the samples were measured is not known well
+#: enough, nor whether the thrust of each step in it was flown, for the innovation to be a force
+MAX_GAP_S = 0.1
+
+
 class ForceObserver:
     """See the module docstring. ``bandwidth_hz`` > 0, ``limit_m_s2`` >= 0, ``rate_limit_m_s3`` > 0.
 
@@ -57,11 +63,11 @@ class ForceObserver:
     ``active`` (it has fused at least one velocity pair since the last reset) say where it is.
     """
 
-    __slots__ = ("bandwidth_hz", "limit_m_s2", "rate_limit_m_s3", "vertical", "g", "dx", "dy",
-                 "dz", "frozen", "active", "_prev", "_alpha_dt")
+    __slots__ = ("bandwidth_hz", "limit_m_s2", "rate_limit_m_s3", "vertical", "g", "max_gap_s",
+                 "dx", "dy", "dz", "frozen", "active", "_prev", "_alpha_dt")
 
     def __init__(self, bandwidth_hz: float, limit_m_s2: float, rate_limit_m_s3: float, *,
-                 vertical: bool = True, g: float = 9.80665):
+                 vertical: bool = True, g: float = 9.80665, max_gap_s: float = MAX_GAP_S):
         for name, val, lo in (("bandwidth_hz", bandwidth_hz, 0.0), ("limit_m_s2", limit_m_s2, None),
                               ("rate_limit_m_s3", rate_limit_m_s3, 0.0), ("g", g, 0.0)):
             if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
@@ -75,6 +81,7 @@ class ForceObserver:
         self.rate_limit_m_s3 = float(rate_limit_m_s3)
         self.vertical = bool(vertical)
         self.g = float(g)
+        self.max_gap_s = float(max_gap_s)
         self._alpha_dt = (math.nan, math.nan)        # (dt_s, alpha / dt_s), computed once per dt
         self.reset()
 
@@ -115,7 +122,7 @@ class ForceObserver:
             self._prev = (pvx, pvy, pvz, sx, sy, sz, span)
             return self.dx, self.dy, self.dz
         self._prev = (vx, vy, vz, 0.0, 0.0, 0.0, 0.0)
-        if frozen:
+        if frozen or span > self.max_gap_s:
             return self.dx, self.dy, self.dz
         dx, dy, dz = self.dx, self.dy, self.dz
         if self._alpha_dt[0] != span:

@@ -386,3 +386,16 @@ def test_the_core_defaults_are_the_settings_defaults():
     defaults = validate({}, schema, "defaults")
     defaults.pop("enabled")
     assert ForceObserverConfig().as_dict() == defaults
+
+
+def test_after_a_gap_longer_than_max_gap_the_sample_only_re_anchors():
+    # GIVEN a settled estimate, then 0.3 s without a fresh velocity sample (a stalled stream)
+    obs = ForceObserver(3.0, 10.0, 100.0, vertical=True)
+    _point_mass(obs, lambda t, v: (1.0, 0.0, 0.0), 3.0)
+    settled = obs.estimate
+    for _ in range(30):
+        obs.update(0.0, 0.0, 0.0, 0.0, 0.0, -G, DT, fresh=False)
+    # WHEN the next sample says something the thrust and the force cannot explain
+    # THEN it is not fused (only anchored), and the one after a normal interval is
+    assert obs.update(5.0, 5.0, 5.0, 0.0, 0.0, -G, DT) == settled
+    assert obs.update(5.0 + 3.0 * DT, 5.0, 5.0, 0.0, 0.0, -G, DT)[0] > settled[0] + 0.1
