@@ -37,17 +37,13 @@ hover_thrust:
   initial_norm: null        # null: read MPC_THR_HOVER (PX4) / MOT_THST_HOVER (ArduPilot)
   filter_tau_s: 0.1
   thrust_lag_s: 0.04
-failsafe:
-  position_max_age_s: 0.3   # stale telemetry: older than this -> level at hover thrust, then HOLD
-  attitude_max_age_s: 0.2
-  heartbeat_timeout_s: 3.0  # heartbeat loss: stop streaming (PX4's offboard-loss failsafe acts) ...
-  heartbeat_exit_s: 5.0     # ... and exit this long after
-  stale_level_s: 0.5
-  geofence_radius_m: 30.0   # breach -> HOLD
-  geofence_alt_max_m: 30.0
-  geofence_alt_min_m: 0.3
-  ardupilot_guid_timeout_max_s: 1.0  # ArduPilot: refuse if GUID_TIMEOUT (stale setpoint kept) is longer
-outer_loop:
+outer_loop:                 # options of the outer loop beyond the paper's law (docs/design.md)
+  force_observer:           # eq. 7's unmodelled force (drag, wind, mass) estimated and fed forward
+    enabled: false          # --force-observer on|off overrides
+    bandwidth_hz: 3.0       # 1 Hz lags a drag turning at 0.5 rad/s by 0.2 m/s^2, 3 Hz by 0.07
+    limit_m_s2: 4.0         # largest estimate (norm)
+    rate_limit_m_s3: 20.0   # fastest change of the estimate
+    vertical: false         # false: the hover-thrust estimate alone corrects the vertical
   lag_compensation:         # the autopilot's attitude lag (companion/core/lag_compensation.py)
     enabled: false          # --lag-compensation on|off
     attitude_tau_s: 0.25    # first-order lag of the attitude response (PX4 SIH: 0.25-0.3 s)
@@ -64,5 +60,15 @@ outer_loop:
     accel_blend_s: 0.2      # measured acceleration below 1 / this, the lag model's above
     thrust_tau_s: 0.05      # vertical: the thrust's own lag (motors), not the attitude's
     rate_filter_s: 0.0      # low-pass on the velocity of the error rate (0: none)
+failsafe:
+  position_max_age_s: 0.3   # stale telemetry: older than this -> level at hover thrust, then HOLD
+  attitude_max_age_s: 0.2
+  heartbeat_timeout_s: 3.0  # heartbeat loss: stop streaming (PX4's offboard-loss failsafe acts) ...
+  heartbeat_exit_s: 5.0     # ... and exit this long after
+  stale_level_s: 0.5
+  geofence_radius_m: 30.0   # breach -> HOLD
+  geofence_alt_max_m: 30.0
+  geofence_alt_min_m: 0.3
+  ardupilot_guid_timeout_max_s: 1.0  # ArduPilot: refuse if GUID_TIMEOUT (stale setpoint kept) is longer
 log:
   dir: logs/flights         # one directory per flight, named by its UTC start time

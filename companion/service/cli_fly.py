@@ -33,6 +33,7 @@ from companion.config import ConfigError
 from companion.service.clock import perf_s
 from companion.service.model import process_usage, usage_now
 from companion.service.marker import ATTEMPT_MARKER_NAME, attempt_marker_path
+from companion.service.summary import flight_metrics, format_summary, nulls as _nulls
 
 EXIT_CONFIG = 2
 
@@ -73,6 +74,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "[companion.yaml: outer_loop.lag_compensation.enabled]")
     p.add_argument("--scenario", default=None, metavar="NAME|FILE",
                    help="bundled plant's scenario [companion.yaml: connection.plant_scenario]")
+    p.add_argument("--force-observer", choices=("on", "off"), default=None,
+                   help="feed forward the estimated unmodelled force (drag, wind, mass) "
+                        "[companion.yaml: outer_loop.force_observer.enabled]")
     p.add_argument("--json", action="store_true",
                    help="the last line of stdout is the summary as one JSON object")
     p.add_argument("--attempt-marker", default=None, metavar="FILE",
@@ -204,61 +208,6 @@ def build_loops(setup: FlightSetup, step_s: float, limits, hover_guess: float):
 
 
 # ------------------------------------------------------------------------------------------------
-# the summary
-# ------------------------------------------------------------------------------------------------
-
-AXES = ("x", "y", "z")
-
-
-def flight_metrics(csv_path: Path) -> dict | None:
-    """eq. 22 IAE per axis, RMS and max error over the tracking rows of a flight CSV."""
-    from companion import report
-    from companion.core import metrics
-
-    cols = report.read_csv(csv_path)
-    if "phase" not in cols or len(cols["phase"]) == 0:
-        return None
-    t = cols["t_s"]
-    mask = np.isfinite(t) & (cols["phase"] == 4)
-    p_ref = np.column_stack([cols[f"p_ref_{a}_m"] for a in AXES])[mask]
-    p = np.column_stack([cols[f"p_{a}_m"] for a in AXES])[mask]
-    ok = np.isfinite(p_ref).all(axis=1) & np.isfinite(p).all(axis=1)
-    t, p_ref, p = t[mask][ok], p_ref[ok], p[ok]
-    if len(t) < 2:
-        return None
-    m = metrics.tracking_metrics(t, p_ref, p)
-    return {"iae": {**{a: float(m.iae[i]) for i, a in enumerate(AXES)}, "total": float(m.iae_total)},
-            "rms": {a: float(m.rms[i]) for i, a in enumerate(AXES)},
-            "max": {a: float(m.max_abs[i]) for i, a in enumerate(AXES)},
-            "tracked_s": float(t[-1] - t[0])}
-
-
-def _nulls() -> dict:
-    return {"iae": {"x": None, "y": None, "z": None, "total": None},
-            "rms": {"x": None, "y": None, "z": None},
-            "max": {"x": None, "y": None, "z": None}, "tracked_s": 0.0}
-
-
-def format_summary(s: dict) -> str:
-    lines = [f"trajectory {s['trajectory']}  controller {s['controller']}  "
-             f"{'SIMULATED vehicle' if s['simulated'] else 'vehicle ' + s['connect']}",
-             f"exit {s['exit_code']}: {s['reason']}"]
-    if s["iae"]["total"] is not None:
-        lines.append(f"{'':8s}{'x':>10s}{'y':>10s}{'z':>10s}{'total':>10s}")
-        lines.append(f"{'IAE m s':8s}" + "".join(f"{s['iae'][a]:10.3f}" for a in AXES)
-                     + f"{s['iae']['total']:10.3f}")
-        lines.append(f"{'RMS m':8s}" + "".join(f"{s['rms'][a]:10.3f}" for a in AXES))
-        lines.append(f"{'max m':8s}" + "".join(f"{s['max'][a]:10.3f}" for a in AXES))
-        lines.append(f"tracked {s['tracked_s']:.1f} s of {s['trajectory_duration_s']:.1f} s; "
-                     f"hover thrust {s['hover_thrust_norm']:.3f}")
-    else:
-        lines.append("no tracking rows: no metrics")
-    lines.append("failsafes: " + (", ".join(f["failsafe"] for f in s["failsafes"]) or "none"))
-    lines.append(f"log: {s['log_dir']}")
-    return "\n".join(lines)
-
-
-# ------------------------------------------------------------------------------------------------
 # run
 # ------------------------------------------------------------------------------------------------
 
@@ -284,7 +233,8 @@ def prepare(args) -> Prepared:
     data = setup.settings_data
     cfg = st.service_settings(data, connect_url=setup.connect_url or "udpin://127.0.0.1:0",
                               duration_s=args.duration, inner_loop=args.inner_loop,
-                              rate_hz=args.rate_hz, file=setup.settings_file)
+                              rate_hz=args.rate_hz, file=setup.settings_file,
+                              force_observer_override=getattr(args, "force_observer", None))
     cfg.origin = data["origin"]
     cfg.setpoints = getattr(args, "setpoints", "attitude") or "attitude"
     cfg.attempt_marker = attempt_marker_path(args)
@@ -379,19 +329,21 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
     simulated = not setup.connect_url
     say = say or _sayer()
     lag = cfg.lag_compensation
-    log = FlightLog(pr.log_root, FlightService.csv_columns(pr.term_names, lag is not None))
+    log = FlightLog(pr.log_root, FlightService.csv_columns(pr.term_names, lag is not None,
+                                                           cfg.force_observer is not None))
     say(f"flight log: {log.dir}")
     # the gain file as flown (replay uses it: a retuned preset must not change an old flight)
     log.write_text(GAINS_IN_LOG, Path(config.resolve_preset("gains", setup.controller_name))
                    .read_text(encoding="utf-8"))
     plant = None
     started = time.time()
+    observer = cfg.force_observer.as_dict() if cfg.force_observer else None    # on: its parameters
     meta = {"trajectory": setup.trajectory_name, "controller": setup.controller_name,
             "vehicle": setup.vehicle_name, "settings_file": setup.settings_file,
             "settings": data, "simulated": simulated, "connect": setup.connect_url,
             "scenario": setup.scenario if simulated else None, "inner_loop": cfg.inner_loop,
             "setpoints": cfg.setpoints, "control_rate_hz": cfg.control_rate_hz,
-            "duration_s": args.duration, "start_utc": log.dir.name,
+            "force_observer": observer, "duration_s": args.duration, "start_utc": log.dir.name,
             "python": sys.version.split()[0], "seed": None,
             "seed_note": "the service draws no random numbers; the bundled plant's seed is its "
                          "scenario's (plant_truth.csv, first row)"}
@@ -447,6 +399,7 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
                "connect": cfg.connect_url, "vehicle": setup.vehicle_name,
                "inner_loop": cfg.inner_loop, "setpoints": cfg.setpoints,
                "lag_compensation": lag is not None, "lag_tau_s": lag.tau_s if lag else None,
+               "force_observer": observer,
                "wall_s": round(time.time() - started, 2), "process": process}
     log.write_json("summary.json", summary)
     return summary

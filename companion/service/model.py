@@ -68,6 +68,8 @@ class ServiceSettings:
     attempt_marker: str | None = None
     # outer_loop.lag_compensation: a companion.core.lag_compensation.LagCompensation, or None (off)
     lag_compensation: object | None = None
+    # outer_loop.force_observer (companion.core.force_observer.ForceObserverConfig); None: off
+    force_observer: object | None = None
 
     @property
     def step_s(self) -> float:

@@ -101,12 +101,16 @@ def _term(name: str):
     return get
 
 
-def columns(term_names: tuple[str, ...], lag: bool = False) -> "ColumnList":
+def columns(term_names: tuple[str, ...], lag: bool = False, force_observer: bool = False) -> "ColumnList":
     """The flight log's columns. ``t_s``: trajectory time while tracking (nan otherwise, so that
     ``companion report`` and the metrics see the tracking part only); ``t_phase_s``: time in the
     phase's own reference (negative during the transition); ``t_loop_s``: control-grid time since
     the loop started; ``q_d_*``: the attitude the setpoint steers to after the tilt gate. With
-    ``lag`` (the lag compensation on), its prediction horizon, lag time constant and lead."""
+    ``lag`` (the lag compensation on), its prediction horizon, lag time constant and lead.
+    ``force_observer``: the flight has one (``outer_loop.force_observer.enabled``): its estimate
+    ``force_obs_*_m_s2`` (the unmodelled specific force; ``-`` it is fed forward) and its
+    ``force_obs_state`` (0 reset / not fusing, 1 fusing, 2 frozen: a limit acted); a flight
+    without these options has the columns it always had."""
     cols = [
         Column(("t_s",), lambda r: (r.info.t if r.tracking else math.nan,)),
         Column(("t_phase_s",), lambda r: (r.info.t,)),
@@ -143,6 +147,9 @@ def columns(term_names: tuple[str, ...], lag: bool = False) -> "ColumnList":
     if lag:
         cols.append(Column(("lag_horizon_s", "lag_tau_s", "lag_lead_x_m_s2", "lag_lead_y_m_s2",
                             "lag_lead_z_m_s2"), lambda r: r.info.lag))
+    if force_observer:
+        cols += [_per_axis("force_obs_{}_m_s2", lambda r: r.info.force_f),
+                 Column(("force_obs_state",), lambda r: (r.info.observer_state,))]
     return ColumnList(cols)
 
 
@@ -176,10 +183,10 @@ class Recorder:
     log (``None``: nothing is written). A writer that fails once is turned off, never raised."""
 
     def __init__(self, log, term_names: tuple[str, ...], say: Callable[[str], None],
-                 lag: bool = False):
+                 lag: bool = False, force_observer: bool = False):
         self.log = log
         self.say = say
-        self.columns = columns(term_names, lag)
+        self.columns = columns(term_names, lag, force_observer)
         self.events_on = log is not None
         self.rows_on = log is not None
         # a real flight log's row writer thread (the fakes and replay's log take rows at once)
