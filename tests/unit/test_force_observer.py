@@ -399,3 +399,22 @@ def test_after_a_gap_longer_than_max_gap_the_sample_only_re_anchors():
     # THEN it is not fused (only anchored), and the one after a normal interval is
     assert obs.update(5.0, 5.0, 5.0, 0.0, 0.0, -G, DT) == settled
     assert obs.update(5.0 + 3.0 * DT, 5.0, 5.0, 0.0, 0.0, -G, DT)[0] > settled[0] + 0.1
+
+
+def test_the_step_runs_the_observer_and_the_lag_compensation_together():
+    """Both outer-loop options on in one step (built apart, merged in the step): the observer still
+    recovers the push and the lag compensation's lead is still tau * jerk, each in its log values."""
+    from companion.core.lag_compensation import LagCompensation
+    from companion.service.step import OBSERVER_ACTIVE, Reference
+
+    both = _step(ForceObserver(1.0, 4.0, 100.0, vertical=False))
+    both.lag = LagCompensation(0.25, predict=False, lead=True)
+    ref = Reference((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0, (0.0, 2.0, 0.0))
+    vy = 0.0
+    for _ in range(300):
+        _, info = both.compute(_snap((0.0, vy, 0.0)), ref, 0.4, DT, 0.0, observe=True)
+        vy += 1.0 * DT
+    assert info.observer_state == OBSERVER_ACTIVE
+    assert info.force_f[1] == pytest.approx(1.0, abs=0.05)
+    horizon_s, tau_s, lead_x, lead_y, lead_z = info.lag
+    assert tau_s == 0.25 and lead_y == pytest.approx(0.25 * 2.0)
