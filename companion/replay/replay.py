@@ -7,8 +7,13 @@ No equation of the paper: the control law is the service's. What is here:
   (:mod:`companion.replay.recording`) on the loop's virtual clock; its commands answer as the
   recording shows (a COMMAND_ACK at its recorded time and result, a parameter with the value and
   at the moment ``events.jsonl`` logged it, a command the recording shows timing out times out);
-  mode changes reach the service when the recorded heartbeats show them; what the service sends
-  is kept, not sent;
+  mode changes reach the service when the recorded heartbeats show them; a new HEARTBEAT
+  subscriber starts with the latest heartbeat recorded before it subscribed, as
+  :class:`companion.service.mavsdk_adapter.MavsdkLink` hands it the heartbeat it holds (a
+  recording made before that link kept its heartbeat holds none before the first arm: the
+  heartbeat MAVSDK discovered the vehicle by was not logged, and the replay hands the service a
+  disarmed heartbeat with no mode in its place, at the recorded connection; see ``notes``); what
+  the service sends is kept, not sent;
 - :class:`ReplayTimeLoop`, a :class:`companion.service.clock.VirtualTimeLoop` that puts back the
   recording's own delays where the recording holds them and they change what the service does:
   a control step the recording logged runs when it ran (its ``late_s``; a step the recording
@@ -135,6 +140,8 @@ class ReplayLink:
         self._acks_used: set[int] = set()
         self._events_used: set[int] = set()
         self._closed = False
+        self._connected_tau = math.nan
+        self.notes: list[str] = []
 
     # -- time ---------------------------------------------------------------------------------
     def _v(self, tau: float) -> float:
@@ -167,6 +174,7 @@ class ReplayLink:
             raise LinkError("the recording shows no connection (no 'connected' event)")
         tau, e = hit
         self.autopilot = e.get("autopilot", "other")
+        self._connected_tau = tau
         await self._until(self._v(tau - _EARLY_S))
 
     async def stream(self, message_name: str):
@@ -175,10 +183,29 @@ class ReplayLink:
         i = 0
         while i < len(msgs) and msgs[i].at <= now:
             i += 1
+        if message_name == "HEARTBEAT":
+            held = self._held_heartbeat(msgs[i - 1] if i > 0 else None, msgs)
+            if held is not None:
+                yield held
         for t in msgs[i:]:
             await self._until(self._v(t.at))
             yield self._v(t.tau), dict(t.msg.fields)
         await asyncio.Event().wait()          # the recording is over: silence
+
+    def _held_heartbeat(self, last: Timed | None, msgs: list[Timed]):
+        """What a new HEARTBEAT subscriber starts with, as MavsdkLink hands it: the latest
+        heartbeat recorded before now; in a recording with none before the connection (MAVSDK's
+        discovery heartbeat was not logged), a disarmed heartbeat with no mode at the connection."""
+        if last is not None:
+            return self._v(last.tau), dict(last.msg.fields)
+        if not math.isfinite(self._connected_tau):      # not connected yet: nothing held
+            return None
+        like = dict(msgs[0].msg.fields) if msgs else {"type": 2, "autopilot": 0, "system_status": 3}
+        like.update(base_mode=0, custom_mode=0)
+        self.notes.append("the recording holds no heartbeat from before the connection (the link of "
+                          "the time did not log the one MAVSDK discovered the vehicle by): the "
+                          "service was handed a disarmed heartbeat with no mode at the connection")
+        return self._v(self._connected_tau - _EARLY_S), like
 
     # -- sending ------------------------------------------------------------------------------
     def send_attitude_target(self, fields: dict) -> None:
@@ -411,7 +438,7 @@ def replay(flight, controller: str | None = None, config_file: str | None = None
             loop.run_until_complete(loop.shutdown_asyncgens())
         loop.close()
     res = result_box.get("result")
-    notes = []
+    notes = list(link.notes)
     if "prestream" in loop._anchors:
         notes.append("the sequencer's PRESTREAM moment was not found: streaming may start at "
                      "another step than recorded")

@@ -10,6 +10,9 @@ Rules every implementation keeps:
 - streams (:meth:`VehicleLink.stream`) yield ``(rx_time_s, fields)`` with ``rx_time_s`` on the
   ``time.monotonic()`` clock (the default asyncio loop's ``loop.time()``), stamped when the
   message arrived, not when the coroutine got round to it;
+- ``connect`` returns once the link holds a HEARTBEAT of the vehicle, and a new
+  ``stream("HEARTBEAT")`` starts with the latest one held (stamped when it arrived): a subscriber
+  made after ``connect`` knows the vehicle's mode and armed state at once;
 - commands are awaitable and never block the event loop.
 """
 from __future__ import annotations

@@ -15,7 +15,11 @@ executor (see ``docs/service.md`` and the MAVSDK notes):
   the default executor; daemon, so that a call MAVSDK never returns from cannot hold up exit);
 - messages are read with ``MavlinkDirect.subscribe_message``; the callback (MAVSDK's thread)
   stamps the arrival time, decodes the JSON and hands the pair to the loop. A catch-all
-  subscription and every send feed the flight log's tlog (``tap``).
+  subscription and every send feed the flight log's tlog (``tap``);
+- HEARTBEAT is read by one subscription of the link's own, made at discovery: ``connect`` returns
+  once it holds the vehicle's heartbeat (the one after the heartbeat MAVSDK discovered the system
+  by, which MAVSDK keeps to itself), and every new ``stream("HEARTBEAT")`` starts with the latest
+  heartbeat held, so that no subscriber misses the vehicle's mode and armed state.
 """
 from __future__ import annotations
 
@@ -76,6 +80,10 @@ class MavsdkLink:
         self._action: Action | None = None
         self._param: Param | None = None
         self._tap_handle = None
+        self._hb_handle = None
+        self._hb_lock = threading.Lock()
+        self._hb_last: tuple[float, str] | None = None     # (rx_time_s, fields JSON)
+        self._hb_subs: list[tuple[asyncio.AbstractEventLoop, asyncio.Queue]] = []
         self._closed = False
         self.send_errors = 0
 
@@ -136,6 +144,41 @@ class MavsdkLink:
                     pass
 
             self._tap_handle = self._direct.subscribe_message("", on_any)
+        await self._hold_first_heartbeat(url, timeout_s)
+
+    async def _hold_first_heartbeat(self, url: str, timeout_s: float) -> None:
+        """Subscribe to the vehicle's HEARTBEAT for the link's life and wait (bounded) until one is
+        held: a subscriber made after ``connect`` then starts from the vehicle's mode and armed
+        state instead of waiting for the next heartbeat (1 Hz on PX4) or missing it."""
+        loop = asyncio.get_running_loop()
+        first = loop.create_future()
+        now = stamper(self.clock)
+        sysid, compid = self.target_system, self.target_component
+
+        def on_heartbeat(msg: MavlinkMessage, _ud) -> None:
+            rx = now()
+            if msg.system_id != sysid or msg.component_id != compid:
+                return
+            item = (rx, msg.fields_json)
+            with self._hb_lock:
+                self._hb_last = item
+                subs = list(self._hb_subs)
+            for sub_loop, q in subs:
+                try:
+                    sub_loop.call_soon_threadsafe(q.put_nowait, item)
+                except RuntimeError:      # that loop is closed
+                    pass
+            try:
+                loop.call_soon_threadsafe(lambda: first.done() or first.set_result(None))
+            except RuntimeError:
+                pass
+
+        self._hb_handle = self._direct.subscribe_message("HEARTBEAT", on_heartbeat)
+        try:
+            await asyncio.wait_for(first, timeout_s)
+        except asyncio.TimeoutError:
+            raise LinkError(f"no heartbeat from the autopilot on {url} within {timeout_s:.0f} s "
+                            "after discovery") from None
 
     def _need(self, plugin):
         if plugin is None or self._closed:
@@ -148,6 +191,10 @@ class MavsdkLink:
         direct = self._need(self._direct)
         loop = asyncio.get_running_loop()
         queue: asyncio.Queue = asyncio.Queue()
+        if message_name == "HEARTBEAT" and self._hb_handle is not None:
+            async for item in self._heartbeats(loop, queue):
+                yield item
+            return
         sysid, compid = self.target_system, self.target_component
         now = stamper(self.clock)          # the service's clock, callable on MAVSDK's threads
 
@@ -171,6 +218,24 @@ class MavsdkLink:
         finally:
             if not self._closed:
                 direct.unsubscribe_message(handle)
+
+    async def _heartbeats(self, loop, queue: asyncio.Queue) -> AsyncIterator[tuple[float, dict]]:
+        """The held heartbeat first, then every new one (the link's own subscription fans out)."""
+        entry = (loop, queue)
+        with self._hb_lock:       # no heartbeat lost or handed twice between the two
+            if self._hb_last is not None:
+                queue.put_nowait(self._hb_last)
+            self._hb_subs.append(entry)
+        try:
+            while True:
+                rx, text = await queue.get()
+                try:
+                    yield rx, json.loads(text)
+                except ValueError:
+                    continue
+        finally:
+            with self._hb_lock:
+                self._hb_subs.remove(entry)
 
     # -- sending ------------------------------------------------------------------------------
     def send_message(self, name: str, fields: dict) -> None:
@@ -331,8 +396,9 @@ class MavsdkLink:
         if self._closed:
             return
         self._closed = True
-        if self._direct is not None and self._tap_handle is not None:
-            self._direct.unsubscribe_message(self._tap_handle)
+        for handle in (self._tap_handle, self._hb_handle):
+            if self._direct is not None and handle is not None:
+                self._direct.unsubscribe_message(handle)
         if self._mavsdk is not None:
             self._mavsdk.destroy()
 

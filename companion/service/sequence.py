@@ -223,8 +223,12 @@ class Sequencer:
         cfg = self.cfg
         await self._connect()
         self.say("waiting for a position estimate")
-        await self._wait_for("a position estimate", lambda: self.telemetry.estimate_ok(
-            self.clock.now(), cfg.failsafe.position_max_age_s), cfg.estimate_timeout_s)
+        # and for a heartbeat: arming before the service knows the vehicle's mode would take a
+        # vehicle already armed (the check below) and claim it in no known mode (the links hand a
+        # new subscriber the heartbeat they hold, so this costs no time after connect)
+        await self._wait_for("a position estimate and a heartbeat", lambda: self.telemetry.estimate_ok(
+            self.clock.now(), cfg.failsafe.position_max_age_s) and self.snap.mode is not None,
+                             cfg.estimate_timeout_s)
         if self.link.autopilot == "ardupilot":
             await self._check_ardupilot()
         hover0 = await self._read_hover_thrust()

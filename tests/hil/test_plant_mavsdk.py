@@ -242,3 +242,40 @@ async def test_an_in_process_plant_serves_mavsdk_and_shows_its_true_state(plant_
         assert h.plant.autopilot.armed
         await act.disarm()
         assert not h.plant.autopilot.armed
+
+
+async def test_the_companions_link_hands_a_late_heartbeat_subscriber_the_heartbeat_it_holds(plant_factory):
+    # GIVEN the companion's MAVSDK link connected to the plant, and no HEARTBEAT subscriber for
+    # longer than the heartbeat's period (PX4's 1 Hz): heartbeats went by unseen
+    from companion.service.link import LinkError
+    from companion.service.mavsdk_adapter import MavsdkLink
+    from companion.service.modes import decode_heartbeat
+
+    h = plant_factory()
+    for attempt in range(3):
+        link = MavsdkLink()
+        try:
+            await link.connect(h.address, 20.0)
+            break
+        except LinkError as exc:
+            link.close()
+            if attempt == 2 or "cannot open" not in str(exc):
+                raise
+            h.restart_on_new_port()        # the free port was taken meanwhile: new port
+    try:
+        await asyncio.sleep(1.5)
+        subscribed = link.clock.now()
+        # WHEN a subscriber comes
+        stream = link.stream("HEARTBEAT")
+        try:
+            rx, f = await asyncio.wait_for(stream.__anext__(), 10.0)
+            rx2, _ = await asyncio.wait_for(stream.__anext__(), 10.0)
+        finally:
+            await stream.aclose()
+        # THEN it is handed the heartbeat the link holds, stamped when it arrived (before the
+        # subscription), then the next one: the vehicle's mode and armed state from the start
+        assert rx < subscribed < rx2
+        md = decode_heartbeat(f["autopilot"], f["base_mode"], f["custom_mode"])
+        assert md.autopilot == "px4" and not md.armed and not md.mode.startswith("UNKNOWN")
+    finally:
+        link.close()

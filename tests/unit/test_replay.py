@@ -115,6 +115,58 @@ def test_replay_never_opens_a_connection(monkeypatch):
     assert all(a[:1] != (socket.AF_INET,) and a[:1] != (socket.AF_INET6,) for a in opened)
 
 
+def _late_heartbeat_subscriber(name: str, after_connect_s: float):
+    """The first two heartbeats a ReplayLink hands a HEARTBEAT subscriber made ``after_connect_s``
+    after the recorded connection, and the recording's timeline."""
+    from companion.replay.recording import timeline
+    from companion.replay.replay import ReplayLink, ReplayTimeLoop
+
+    tl = timeline(load_flight(FLIGHTS / name))
+    loop = ReplayTimeLoop(1.0e6, tl)
+    link = ReplayLink(tl, loop)
+
+    async def main():
+        await link.connect("replay://", 5.0)
+        await link._until(loop.time() + after_connect_s)
+        stream = link.stream("HEARTBEAT")
+        try:
+            return [await stream.__anext__(), await stream.__anext__()]
+        finally:
+            await stream.aclose()
+
+    try:
+        got = loop.run_until_complete(main())
+    finally:
+        loop.close()
+    return [(rx - loop.v0, f) for rx, f in got], tl, link
+
+
+def test_a_replay_link_hands_a_late_heartbeat_subscriber_the_latest_recorded_heartbeat():
+    # GIVEN a recorded flight, and a HEARTBEAT subscriber made 1.5 s after its connection (after
+    # the first recorded heartbeat)
+    got, tl, link = _late_heartbeat_subscriber("spiral", 1.5)
+    hb = tl.streams["HEARTBEAT"]
+    connected = next(t for t, e in tl.events if e.get("event") == "connected")
+    assert connected < hb[0].tau < connected + 1.5 < hb[1].tau
+    # THEN it starts with that heartbeat, stamped when it arrived, then the next one
+    assert [rx for rx, _ in got] == pytest.approx([hb[0].tau, hb[1].tau], abs=1e-6)
+    assert got[0][1] == hb[0].msg.fields and link.notes == []
+
+
+def test_a_recording_without_its_discovery_heartbeat_replays_with_a_disarmed_one_in_its_place():
+    # GIVEN a flight recorded before the link held its heartbeat (none logged before the arm)
+    from companion.service.modes import decode_heartbeat
+    got, tl, link = _late_heartbeat_subscriber("spiral", 0.0)
+    connected = next(t for t, e in tl.events if e.get("event") == "connected")
+    # THEN a subscriber made at the connection is handed a disarmed heartbeat with no mode,
+    # stamped at the connection, then the first recorded one; and the replay says so
+    (rx0, f0), (rx1, f1) = got
+    md = decode_heartbeat(f0["autopilot"], f0["base_mode"], f0["custom_mode"])
+    assert not md.armed and md.mode.startswith("UNKNOWN")
+    assert rx0 == pytest.approx(connected, abs=1e-5) and rx1 == pytest.approx(tl.streams["HEARTBEAT"][0].tau)
+    assert len(link.notes) == 1 and "no heartbeat from before the connection" in link.notes[0]
+
+
 # ------------------------------------------------------------------------------------------------
 # other gains
 # ------------------------------------------------------------------------------------------------

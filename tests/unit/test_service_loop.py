@@ -426,6 +426,46 @@ async def test_a_vehicle_armed_before_the_service_started_is_not_taken_over():
     assert link.sent == [] and [c for _, c, _ in link.commands if c == 176] == []
 
 
+class LateHeartbeatLink(FakeLink):
+    """A link that hands a subscriber only the heartbeats sent after it subscribed (as MavsdkLink
+    did before it held one): the vehicle's 1 Hz heartbeat went out at connect, before the
+    service's subscription, and the next comes a second later; the position is there at once."""
+
+    def __init__(self):
+        super().__init__()
+        self.heartbeat_on = False
+        self.arms = []
+
+    async def connect(self, url, timeout_s):
+        await super().connect(url, timeout_s)
+        self.heartbeat()                     # no subscriber yet: lost
+        self.tasks.append(asyncio.create_task(self._beat()))
+
+    async def _beat(self):
+        while not self.closed:
+            await asyncio.sleep(1.0)
+            self.heartbeat()
+
+    async def arm(self):
+        self.arms.append(now())
+        await super().arm()
+
+
+@on_virtual_time
+async def test_the_service_does_not_arm_before_it_has_seen_a_heartbeat():
+    # GIVEN a vehicle the pilot is flying (armed, POSCTL) whose first heartbeat after connect went
+    # out before the service subscribed, and a position estimate from the start
+    link = LateHeartbeatLink()
+    link.armed = True
+    svc, _ = make_service(settings(), link)
+    # WHEN the service starts
+    res = await fly(svc, link)
+    # THEN it waits for the vehicle's mode before arming: it sees the vehicle armed and refuses,
+    # never arming it, sending no setpoint and no mode command
+    assert res.exit_code == EXIT_REFUSED and "already armed" in res.reason
+    assert link.arms == [] and link.sent == [] and link.modes_asked() == []
+
+
 # ---------------------------------------------------------------------- the service never fights the pilot
 TAKEOFF = (PX4_MAIN_AUTO << 16) | (2 << 24)
 MAV_CMD_DO_SET_MODE = 176
