@@ -196,6 +196,36 @@ def plant_factory(tmp_path):
         pytest.fail("; ".join(errors))
 
 
+FLIGHT_PRIORITY = 10      # how much a flight test lowers its nice value, where it may
+
+
+@pytest.fixture(autouse=True)
+def flight_priority(request):
+    """A flight test (tests/hil/test_fly_*) runs at a higher scheduling priority, and so does
+    everything it starts (the plant, ``companion fly``, MAVSDK's threads: they inherit it).
+
+    Why: a flight is real time, and what these tests check is what the service does with the
+    vehicle, not how a flight fares when other programs take its CPU. On a loaded 2-core machine
+    the plant (which stands in for an autopilot, a processor of its own) and MAVSDK's receiving
+    thread were descheduled for 0.2-0.5 s, and the service rightly read that as stale telemetry
+    (failsafe.attitude_max_age_s, 0.2 s as shipped). Linux keeps the nice value per thread: only
+    this test's thread is raised, and put back afterwards. Where raising it is not allowed (an
+    unprivileged user), the test runs at the normal priority, as before."""
+    if not request.node.nodeid.startswith("tests/hil/test_fly_"):
+        yield
+        return
+    try:
+        before = os.getpriority(os.PRIO_PROCESS, 0)
+        os.setpriority(os.PRIO_PROCESS, 0, max(-20, before - FLIGHT_PRIORITY))
+    except OSError:
+        yield
+        return
+    try:
+        yield
+    finally:
+        os.setpriority(os.PRIO_PROCESS, 0, before)      # lowering a priority is always allowed
+
+
 @contextlib.asynccontextmanager
 async def mavsdk_system(handle: PlantHandle, timeout_s: float = 10.0):
     """MAVSDK 4 (the real library) as the companion: ``async with mavsdk_system(h) as (mavsdk, system)``."""
