@@ -23,8 +23,8 @@ pytestmark = [pytest.mark.hil, pytest.mark.timeout(120)]
 HOVER = dict(trajectory="hover")
 
 
-def prepared(tmp_path, plant, overrides=None, **kw):
-    s = settings_file(tmp_path, overrides)
+def prepared(tmp_path, plant, overrides=None, shipped_staleness=False, **kw):
+    s = settings_file(tmp_path, overrides, shipped_staleness=shipped_staleness)
     args = fly_args(s, connect=plant.address, **{**HOVER, **kw})
     return cli_fly.prepare(args)
 
@@ -64,7 +64,7 @@ def test_stale_telemetry_levels_at_hover_thrust_then_asks_for_hold(plant_factory
     # GIVEN a link that goes silent for 0.8 s (longer than the 0.3 s telemetry limit, shorter than
     # the 3 s heartbeat limit) in the middle of the flight
     plant = plant_factory(overrides={"link": {"silence_at_s": 13.0, "silence_duration_s": 0.8}})
-    pr = prepared(tmp_path, plant)
+    pr = prepared(tmp_path, plant, shipped_staleness=True)      # the failsafe under test, as shipped
     # WHEN the service flies
     result, log_dir, svc = fly_in_process(pr)
     plant.stop()

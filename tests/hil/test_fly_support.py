@@ -25,10 +25,24 @@ SETTINGS = REPO / "configs" / "companion.yaml"
 
 
 
-def settings_file(tmp_path: Path, overrides: dict | None = None, name: str = "companion.yaml") -> Path:
-    """configs/companion.yaml with ``overrides`` merged in, the log under tmp_path."""
+# The telemetry age limits these flights use, unless a test checks the stale-telemetry failsafe
+# itself (``shipped_staleness=True``: the shipped 0.3 s / 0.2 s). Why they differ: the plant and
+# the service share the test machine, and on a loaded one the plant or MAVSDK's receiving thread
+# is descheduled for 0.2-0.5 s (measured: consecutive samples, 10 ms apart in the plant's time,
+# arriving 0.47 s apart), which the shipped limits rightly call stale telemetry; a real
+# autopilot has a processor of its own. 1 s stays well under the 3 s heartbeat limit and under
+# every silence the failsafe tests make, so each of them still ends in its own failsafe.
+LOADED_MACHINE_STALENESS = {"failsafe": {"position_max_age_s": 1.0, "attitude_max_age_s": 1.0}}
+
+
+def settings_file(tmp_path: Path, overrides: dict | None = None, name: str = "companion.yaml",
+                  shipped_staleness: bool = False) -> Path:
+    """configs/companion.yaml with ``overrides`` merged in, the log under tmp_path; the telemetry
+    age limits of LOADED_MACHINE_STALENESS unless ``shipped_staleness``."""
     data = yaml.safe_load(SETTINGS.read_text())
     data = merge(data, {"log": {"dir": str(tmp_path / "flights")}})
+    if not shipped_staleness:
+        data = merge(data, LOADED_MACHINE_STALENESS)
     # COMPANION_TEST_CONTROLLER flies the tests with another gain file (preset name or path)
     if os.environ.get("COMPANION_TEST_CONTROLLER"):
         data["controller"] = os.environ["COMPANION_TEST_CONTROLLER"]
