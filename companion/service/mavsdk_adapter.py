@@ -64,6 +64,16 @@ def restore_mavsdk_log() -> None:
     log_unsubscribe()
 
 
+async def _decoded(queue: asyncio.Queue) -> AsyncIterator[tuple[float, dict]]:
+    """``(rx_time_s, fields)`` from a queue of ``(rx_time_s, fields JSON)``; bad JSON skipped."""
+    while True:
+        rx, text = await queue.get()
+        try:
+            yield rx, json.loads(text)
+        except ValueError:
+            continue
+
+
 class MavsdkLink:
     """A :class:`companion.service.link.VehicleLink` on MAVSDK 4 (system id 1, component 195)."""
 
@@ -209,12 +219,8 @@ class MavsdkLink:
 
         handle = direct.subscribe_message(message_name, on_message)
         try:
-            while True:
-                rx, text = await queue.get()
-                try:
-                    yield rx, json.loads(text)
-                except ValueError:
-                    continue
+            async for item in _decoded(queue):
+                yield item
         finally:
             if not self._closed:
                 direct.unsubscribe_message(handle)
@@ -227,12 +233,8 @@ class MavsdkLink:
                 queue.put_nowait(self._hb_last)
             self._hb_subs.append(entry)
         try:
-            while True:
-                rx, text = await queue.get()
-                try:
-                    yield rx, json.loads(text)
-                except ValueError:
-                    continue
+            async for item in _decoded(queue):
+                yield item
         finally:
             with self._hb_lock:
                 self._hb_subs.remove(entry)
