@@ -201,8 +201,9 @@ FLIGHT_PRIORITY = 10      # how much a flight test lowers its nice value, where 
 
 @pytest.fixture(autouse=True)
 def flight_priority(request):
-    """A flight test (tests/hil/test_fly_*) runs at a higher scheduling priority, and so does
-    everything it starts (the plant, ``companion fly``, MAVSDK's threads: they inherit it).
+    """A flight test (tests/hil/test_fly_*), or any test with a plant of ``plant_factory`` (MAVSDK
+    against the plant in real time), runs at a higher scheduling priority, and so does everything
+    it starts (the plant, ``companion fly``, MAVSDK's threads: they inherit it).
 
     Why: a flight is real time, and what these tests check is what the service does with the
     vehicle, not how a flight fares when other programs take its CPU. On a loaded 2-core machine
@@ -211,7 +212,8 @@ def flight_priority(request):
     (failsafe.attitude_max_age_s, 0.2 s as shipped). Linux keeps the nice value per thread: only
     this test's thread is raised, and put back afterwards. Where raising it is not allowed (an
     unprivileged user), the test runs at the normal priority, as before."""
-    if not request.node.nodeid.startswith("tests/hil/test_fly_"):
+    if not (request.node.nodeid.startswith("tests/hil/test_fly_")
+            or "plant_factory" in request.fixturenames):
         yield
         return
     try:
