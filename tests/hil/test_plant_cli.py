@@ -83,7 +83,9 @@ def test_the_benchmark_reports_step_cost_and_lockstep_speed_as_json():
     assert r.returncode == 0, r.stderr
     result = json.loads(r.stdout)
     assert result["step_cost_us_median"] > 0
-    assert result["lockstep_realtime_factor_median"] > 1.0     # the figure itself goes in the report
+    # the figure itself goes in the report; its size is a speed, measured, never asserted (below
+    # 1 on a loaded machine)
+    assert result["lockstep_realtime_factor_median"] > 0.0
     assert result["machine"]["cpus"] >= 1 and result["physics_hz"] == 1000
 
 
