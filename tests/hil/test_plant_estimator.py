@@ -35,6 +35,7 @@ def _hover(scenario: dict, seconds: float, seed: int = 0, truth_csv=None):
     return plant, np.array(rows)
 
 
+@pytest.mark.timeout(900)      # 350 s of 1 kHz physics: over the suite's 300 s on a loaded machine
 def test_the_estimate_wanders_like_ekf2s_in_size_and_character():
     # GIVEN the px4-sih scenario WHEN it hovers for 70 s, over 5 seeds
     stats = []
