@@ -1,18 +1,13 @@
 # z410-fopid: gains for the 'z410' vehicle, written by companion tune
-# Written 2026-12-17 15:19 UTC by: companion tune --vehicle z410 --trials 10 --conditions 4 --workers 1 --no-progress --out candidates/
-# Run: first with --trials 40 (the FOPID study: 40 trials), interrupted for time in the PID study and resumed with --trials 18 (the PID: 18), then --trials 10 (the S-plane term: 10); held-out check (mc-seed 1001, 12 conditions) in docs/tuning.md
-# Optimiser: Optuna 5.1.0, tpe sampler (seed 0, batches of 8); study 'z410-fopid-4193141f52' in sqlite:///companion-tune.sqlite3
-# Budget: 40 trials x 4 Monte-Carlo conditions; best trial #20
-# Trial #0 was the gains shipped before this run, cost 25.0656
-# Monte-Carlo set: mc-seed 1, 4 conditions on the training runs, their full length; spread {"mass_factor": [0.8, 1.2], "drag_factor": [0.5, 2.0], "inertia_factor": [0.8, 1.25], "motor_tau_add_s": [0.0, 0.03], "rate_pos_hz": [100.0], "latency_s": [0.0, 0.04], "wind_n": [0.0, 3.0], "wind_start_s": [0.0, 10.0]}
-# Cost: mean over the set of IAE + 0.02 x integral |u|^2 dt = 15.1365 (IAE 11.9332 m s, effort 160.17 m^2/s^3, 0 diverged)
+#   companion tune --vehicle z410 --design itae --evals 50 --write
 # (docs/tuning.md). Attitude: the same integer PID in all three files, omega_a = 6.25 rad/s (PX4 MC_ROLL_P 6.5, motor lag 0.04 s); authority at half thrust [225.03, 204.905, 12.097] rad/s^2.
-# Position: FOPID (eqs. 16-17) minimising the Monte-Carlo cost on its own.
+# Position: FOPID (eqs. 16-17) minimising the training runs' ITAE on its own.
 # Training run (not the test scenario): {'trajectory': {'kind': 'spiral', 'frame': 'paper', 'center_m': [0.0, 0.0], 'radius_m': 3.0, 'omega_rad_s': 0.7, 'z0_m': 3.0, 'climb_rate_m_s': 0.2, 'phase_deg': 90.0, 'duration_s': 30.0, 'yaw': 'constant', 'yaw_deg': 0.0, 'ramp_s': 2.0}, 'disturbance': 'paper', 'seed': 101}
 # Training run (not the test scenario): {'trajectory': {'kind': 'spiral', 'frame': 'paper', 'center_m': [0.0, 0.0], 'radius_m': 7.0, 'omega_rad_s': -0.4, 'z0_m': 4.0, 'climb_rate_m_s': 0.1, 'phase_deg': -30.0, 'duration_s': 30.0, 'yaw': 'constant', 'yaw_deg': 0.0, 'ramp_s': 2.0}, 'disturbance': 'constant-wind', 'seed': 102}
+# Criterion: ITAE summed over the training runs; training ITAE 558.0 m s^2, IAE 38.36 m s.
 # Loop: PX4 defaults (MPC_THR_MIN 0.12, MC_*RATE_MAX, MC_YAW_WEIGHT 0.4, PX4's thrust projection); tilt 35 deg: T/W 2.62 keeps 2.1 g of vertical thrust there, and the 5 m spiral needs 7 deg.
 notes: 'companion tune --vehicle z410: fopid (docs/tuning.md)'
-position: {type: fopid, kp: 3.941, ki: 0.1416, kd: 3.678, lam: 1.46, mu: 1.09, operator: gl,
+position: {type: fopid, kp: 0.9649, ki: 0.2275, kd: 3.26, lam: 0.795, mu: 0.715, operator: gl,
   memory: 200, derivative: rate, integral_limit: 5.0, output_limit: 8.0}
 attitude:
   type: pid
