@@ -3,6 +3,7 @@
     python -m hil [--scenario NAME|FILE] [--connect udpout://127.0.0.1:14540 | serial:///dev/X:BAUD | pty]
                   [--bind-port N] [--speed F | --lockstep] [--duration S] [--truth-csv PATH] [--seed N]
     python -m hil bench [--json] [--scenario NAME|FILE] [--repeats N] [--seconds S]
+    python -m hil lockstep --scenario S --trajectory T [--seeds N | --seed K] [--json] ...  (hil/lockstep.py)
     python -m hil openloop STREAM.json [--scenario S] [--seed N] [--sample-hz F] [--tail S] [--out F]
 
 A user's mistake (bad scenario key, unknown address form, missing file) exits with status 2 and a
@@ -57,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if argv and argv[0] == "bench":
             return _bench(_bench_parser().parse_args(argv[1:]))
+        if argv and argv[0] == "lockstep":
+            from hil.lockstep import main as lockstep_main
+            return lockstep_main(argv[1:])
         if argv and argv[0] == "openloop":
             from hil.openloop import main as openloop_main
             return openloop_main(argv[1:])

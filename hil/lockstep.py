@@ -1,0 +1,321 @@
+"""Closed-loop lockstep flights: the companion's control step against the plant, on the plant's clock.
+
+    python -m hil lockstep --scenario NAME|FILE --trajectory NAME [--seeds N | --seed K]
+        [--rate-hz HZ] [--force-observer on|off] [--lag-compensation on|off] [--config FILE]
+        [--controller NAME] [--duration S] [--latency-ms MS] [--json]
+
+A measuring tool for the outer loop (issue 9), not a flight: no MAVSDK, no flight sequence, no
+take-off, no real-time loop. The plant (:class:`hil.plant.Plant`, the scenario's autopilot
+personality) and :class:`companion.service.step.ControlStep` advance together on the plant's
+physics clock, so the machine's load cannot change the result: the same seed gives the same
+numbers. What is the same as ``companion fly``:
+
+- the controller, the limits and the two options (force observer, lag compensation) are built by
+  ``companion.service.cli_fly.prepare`` from the same files and switches, and the step is called as
+  the service calls it while tracking (``compute(snap, ref, hover, dt_s, age_s, observe=True)``);
+- the hover-thrust estimate is fused as ``FlightService._update_hover`` does (the same filters);
+- the telemetry is the plant's MAVLink stream (LOCAL_POSITION_NED and ATTITUDE_QUATERNION asked for
+  with SET_MESSAGE_INTERVAL at ``rates.position_hz`` / ``rates.attitude_hz``, with the scenario's
+  sensor noise and link faults), decoded and handed to the service's own
+  :class:`companion.service.telemetry.Telemetry`, each message ``--latency-ms`` after the plant
+  sent it; the age of the position message goes to the step;
+- the setpoints are SET_ATTITUDE_TARGET messages packed with pymavlink and fed to the plant, which
+  is armed and put in its offboard mode (PX4 OFFBOARD, ArduPilot GUIDED) first.
+
+The vehicle starts at the trajectory's first point, in the air and at rest (:func:`hil.openloop.place`).
+The metrics are those of ``companion.core.metrics.tracking_metrics`` (IAE per axis, eq. 25's
+integral of |e|), against the autopilot's estimate and against the plant's truth.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+
+import numpy as np
+
+from companion.config import ConfigError
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="companion plant lockstep",
+                                description="closed-loop lockstep flight (a measuring tool for the outer loop)")
+    p.add_argument("--scenario", default="default", help="scenario preset (configs/scenarios/) or YAML path")
+    p.add_argument("--trajectory", default=None, help="trajectory preset [companion.yaml: trajectory]")
+    seeds = p.add_mutually_exclusive_group()
+    seeds.add_argument("--seeds", type=int, default=None, help="fly seeds 0..N-1 and give the medians")
+    seeds.add_argument("--seed", type=int, default=None, help="one seed (default: the scenario's)")
+    p.add_argument("--rate-hz", type=float, default=None, help="control rate [companion.yaml: rates.control_hz]")
+    p.add_argument("--force-observer", choices=("on", "off"), default=None)
+    p.add_argument("--lag-compensation", choices=("on", "off"), default=None)
+    p.add_argument("--config", default=None, help="companion settings file [configs/companion.yaml]")
+    p.add_argument("--controller", default=None, help="gain preset [companion.yaml: controller]")
+    p.add_argument("--duration", type=float, default=None, help="seconds of trajectory (default: all of it)")
+    p.add_argument("--latency-ms", type=float, default=5.0,
+                   help="telemetry latency added to the plant's link (ms, default 5)")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    return p
+
+
+class _ArgError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):          # one line, exit 2 (the caller prints it)
+        raise _ArgError(f"lockstep: {message}")
+
+
+def _flight_args(a):
+    """The ``companion fly`` namespace for these options (its parser: its defaults and checks)."""
+    from companion.service import cli_fly
+
+    sub = _Parser(prog="lockstep").add_subparsers()
+    argv = ["--log-dir", "/dev/null", "--scenario", a.scenario]
+    for flag, value in (("--trajectory", a.trajectory), ("--rate-hz", a.rate_hz), ("--config", a.config),
+                        ("--controller", a.controller), ("--force-observer", a.force_observer),
+                        ("--lag-compensation", a.lag_compensation)):
+        if value is not None:
+            argv += [flag, str(value)]
+    fly = cli_fly.add_parser(sub)
+    fly.error = _Parser.error.__get__(fly)
+    return fly.parse_args(argv)
+
+
+def _attitude_error_deg(q_cmd: np.ndarray, q_meas: np.ndarray) -> np.ndarray:
+    """The angle between the commanded and the measured thrust axes (body z in NED), degrees."""
+    def z_axis(q):
+        w, x, y, z = q.T
+        return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], 1)
+    a, b = z_axis(q_cmd), z_axis(q_meas)
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    return np.degrees(np.arccos(np.clip((a * b).sum(1), -1.0, 1.0)))
+
+
+def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: float | None,
+        latency_s: float) -> dict:
+    """One lockstep flight of the prepared flight ``pr`` (``cli_fly.prepare``) on ``scenario``."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from companion.core import metrics, quaternion as quat
+    from companion.service.hover_thrust import FirstOrderLowPass, HoverThrustEstimator
+    from companion.service.step import ControlStep, Reference
+    from companion.service.telemetry import Telemetry
+    from hil.openloop import InitialState, place
+    from hil.plant import Plant
+
+    cfg, veh, traj = pr.cfg, pr.setup.vehicle, pr.setup.trajectory
+    lag = cfg.lag_compensation
+    observer = cfg.force_observer
+    control = ControlStep(pr.loop_ctl, veh.mass_kg, veh.g, cfg.limits, inner_loop=cfg.inner_loop,
+                          attitude_loop=pr.att_loop, lag=lag,
+                          force_observer=observer.build(veh.g) if observer else None)
+    control.reset()
+    plant = Plant(scenario, seed=seed)
+    try:
+        pt0 = traj.sample(0.0)
+        place(plant, InitialState(p_ned_m=np.array(pt0.p, dtype=float)))
+        autopilot = scenario["autopilot"]
+        if autopilot == "ardupilot" and not int(plant.params.get("GUID_OPTIONS")) & 8:
+            # as the service refuses it (sequence._check_ardupilot): thrust would be a climb rate
+            raise ConfigError(scenario_name, "params.GUID_OPTIONS", "bit 3 set (thrust is thrust)",
+                              int(plant.params.get("GUID_OPTIONS")))
+        if cfg.hover_thrust_norm is not None:
+            hover0 = cfg.hover_thrust_norm
+        else:
+            hover0 = plant.params.get("MOT_THST_HOVER" if autopilot == "ardupilot" else "MPC_THR_HOVER")
+        hover = HoverThrustEstimator(min(max(hover0, 0.1), 0.9), g=veh.g)
+        thr_filter = FirstOrderLowPass(cfg.hover_filter_tau_s)
+        thr_lag = FirstOrderLowPass(max(cfg.thrust_lag_s, 1e-6))
+        tele = Telemetry(cfg.hover_filter_tau_s)
+        snap = tele.snap
+
+        gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        rx = mavlink.MAVLink(None)
+        rx.robust_parsing = True
+
+        def command(cmd, *params):
+            plant.feed(gcs.command_long_encode(1, 1, cmd, 0, *params, *([0.0] * (7 - len(params)))).pack(gcs))
+
+        # the streams the service asks for, at its rates; the ones it does not read are stopped
+        # (a lockstep run decodes every packet: fewer is faster, and nothing here reads them)
+        streams = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1e6 / cfg.position_rate_hz,
+                   mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1e6 / cfg.attitude_rate_hz}
+        for mid in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ODOMETRY,
+                    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET):
+            streams[mid] = -1
+        for mid, interval_us in streams.items():
+            command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, interval_us)
+
+        def send(setp):
+            f = setp.fields(int(1000 * plant.t_s))
+            plant.feed(gcs.set_attitude_target_encode(
+                0, 1, 1, f["type_mask"], [float(x) for x in f["q"]], f["body_roll_rate"],
+                f["body_pitch_rate"], f["body_yaw_rate"], f["thrust"]).pack(gcs))
+
+        def reference(t, with_jerk):
+            pp, vv, aa, yaw, _ = traj.sample_f(t)
+            return Reference(pp, vv, aa, yaw, t, traj.jerk_f(t) if with_jerk else None)
+
+        dt_c = cfg.step_s
+        hz = plant.physics_hz
+        steps_per = int(round(hz * dt_c))
+        lat_steps = int(round(latency_s * hz))
+        # the first setpoint goes out before arming and the mode switch (the stream comes first)
+        snap.p, snap.v = np.array(pt0.p, dtype=float), np.zeros(3)
+        snap.q, snap.omega = np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3)
+        setp, _ = control.compute(snap, reference(0.0, lag is not None), hover.h, dt_c, 0.0)
+        send(setp)
+        command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196)
+        custom = 6 if autopilot == "px4" else 4        # PX4 main mode OFFBOARD / ArduCopter GUIDED
+        command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom, 0)
+
+        dur = traj.duration_s if duration_s is None else min(duration_s, traj.duration_s)
+        n = int(round(dur / dt_c)) + 1
+        pending: list[tuple[int, object]] = []          # (step it arrives at, message)
+        step = 0
+        last_hb = None
+        rows_t, rows_ref, rows_est, rows_true, rows_qc, rows_qm = [], [], [], [], [], []
+        for k in range(n):
+            t = k * dt_c
+            target = k * steps_per
+            while step < target:
+                plant.step(1)
+                step += 1
+                for pkt in plant.take_output():
+                    for msg in rx.parse_buffer(pkt) or ():
+                        pending.append((step + lat_steps, msg))
+                while pending and pending[0][0] <= step:
+                    _, msg = pending.pop(0)
+                    mid, rx_s = msg.get_msgId(), step / hz
+                    if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                        tele.on_position(rx_s, msg.to_dict())
+                    elif mid == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+                        tele.on_attitude(rx_s, msg.to_dict())
+                    elif mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+                        last_hb = msg
+            now = step / hz
+            age = now - snap.position_rx_s if snap.position_rx_s is not None else math.nan
+            setp, _info = control.compute(snap, reference(t, lag is not None), hover.h, dt_c, age,
+                                          observe=True)
+            send(setp)
+            # the hover-thrust estimate, as FlightService._update_hover fuses it while tracking
+            if cfg.hover_estimate and math.isfinite(snap.acc_up):
+                r33 = float(quat.to_rotation_matrix(quat.qnormalize(snap.q))[2, 2])
+                thr_up = thr_filter.update(thr_lag.update(setp.thrust_norm * r33, dt_c), dt_c)
+                hover.update(thr_up, snap.acc_up, dt_c)
+            rows_t.append(t)
+            rows_ref.append(reference(t, False).p)
+            rows_est.append(snap.p.copy())
+            rows_true.append(np.array(plant.x[0:3]))
+            rows_qc.append(np.array(setp.q, dtype=float))
+            rows_qm.append(snap.q.copy())
+        mode = (None if last_hb is None else
+                {"armed": bool(last_hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
+                 "offboard": (int(last_hb.custom_mode) >> 16 & 0xFF) == 6 if autopilot == "px4"
+                 else int(last_hb.custom_mode) == 4})
+    finally:
+        plant.close()
+
+    ts, pref = np.array(rows_t), np.array(rows_ref, dtype=float)
+    pest, ptrue = np.array(rows_est), np.array(rows_true)
+    m_est = metrics.tracking_metrics(ts, pref, pest)
+    m_true = metrics.tracking_metrics(ts, pref, ptrue)
+    att = _attitude_error_deg(np.array(rows_qc), np.array(rows_qm))
+
+    def block(m):
+        return {"iae_m_s": [round(float(x), 4) for x in m.iae], "iae_total_m_s": round(m.iae_total, 4),
+                "rms_3d_m": round(float(np.sqrt((np.asarray(m.rms) ** 2).sum())), 4),
+                "max_dev_m": round(m.max_norm, 4)}
+
+    return {"scenario": scenario_name, "autopilot": scenario["autopilot"], "seed": plant.seed,
+            "trajectory": pr.setup.trajectory_name, "controller": pr.setup.controller_name,
+            "rate_hz": round(1.0 / dt_c, 6), "duration_s": round(float(ts[-1]), 6),
+            "latency_ms": round(latency_s * 1e3, 6),
+            "force_observer": observer is not None, "lag_compensation": lag is not None,
+            "hover_thrust_end": round(hover.h, 4), "mode_end": mode,
+            "flew": bool(mode and mode["armed"] and mode["offboard"]),
+            "estimate": block(m_est), "truth": block(m_true),
+            "attitude_error_deg": {"p50": round(float(np.percentile(att, 50)), 3),
+                                   "p95": round(float(np.percentile(att, 95)), 3)}}
+
+
+#: the figures the medians are taken of (path in the per-seed result)
+_MEDIAN_KEYS = (("estimate", "iae_total_m_s"), ("estimate", "rms_3d_m"), ("estimate", "max_dev_m"),
+                ("truth", "iae_total_m_s"), ("truth", "rms_3d_m"), ("truth", "max_dev_m"),
+                ("attitude_error_deg", "p50"), ("attitude_error_deg", "p95"))
+
+
+def medians(runs: list[dict]) -> dict:
+    out: dict = {}
+    for a, b in _MEDIAN_KEYS:
+        out.setdefault(a, {})[b] = round(statistics.median(r[a][b] for r in runs), 4)
+    for a in ("estimate", "truth"):
+        out[a]["iae_m_s"] = [round(statistics.median(r[a]["iae_m_s"][i] for r in runs), 4) for i in range(3)]
+    return out
+
+
+def _line(r: dict) -> str:
+    e, t, q = r["estimate"], r["truth"], r["attitude_error_deg"]
+    return (f"IAE {e['iae_total_m_s']:.3f} m s (x y z {' '.join(f'{x:.3f}' for x in e['iae_m_s'])}), "
+            f"RMS 3-D {e['rms_3d_m']:.3f} m, max {e['max_dev_m']:.3f} m | truth: IAE "
+            f"{t['iae_total_m_s']:.3f} m s, RMS 3-D {t['rms_3d_m']:.3f} m, max {t['max_dev_m']:.3f} m | "
+            f"attitude error p50 {q['p50']:.2f} deg, p95 {q['p95']:.2f} deg")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    parser.error = _Parser.error.__get__(parser)
+    try:
+        a = parser.parse_args(argv)
+        if a.seeds is not None and a.seeds < 1:
+            raise _ArgError("lockstep: --seeds must be >= 1")
+        if a.duration is not None and not (math.isfinite(a.duration) and a.duration > 0):
+            raise _ArgError("lockstep: --duration must be > 0")
+        if not (math.isfinite(a.latency_ms) and 0.0 <= a.latency_ms <= 1000.0):
+            raise _ArgError("lockstep: --latency-ms must be in [0, 1000]")
+        from companion.service import cli_fly
+        from hil.scenario import load_scenario
+        pr0 = cli_fly.prepare(_flight_args(a))         # checks every file once
+        scenario = load_scenario(a.scenario)
+    except _ArgError as e:
+        print(str(e), file=sys.stderr)
+        return 2
+    except ConfigError as e:
+        print(str(e), file=sys.stderr)
+        return 2
+    seeds = list(range(a.seeds)) if a.seeds is not None else [a.seed]
+    runs = []
+    for i, seed in enumerate(seeds):
+        pr = pr0 if i == 0 else cli_fly.prepare(_flight_args(a))    # fresh controller memories
+        try:
+            r = fly(pr, scenario, a.scenario, seed, a.duration, a.latency_ms / 1e3)
+        except ConfigError as e:
+            print(str(e), file=sys.stderr)
+            return 2
+        runs.append(r)
+        if not a.json:
+            print(f"seed {r['seed']}: {_line(r)}")
+    head = runs[0]
+    out = {k: head[k] for k in ("scenario", "autopilot", "trajectory", "controller", "rate_hz",
+                                "duration_s", "latency_ms", "force_observer", "lag_compensation")}
+    out["runs"] = [{k: r[k] for k in ("seed", "flew", "estimate", "truth", "attitude_error_deg",
+                                      "hover_thrust_end", "mode_end")} for r in runs]
+    if len(runs) > 1:
+        out["median"] = medians(runs)
+        if not a.json:
+            print(f"median of {len(runs)}: {_line(out['median'])}")
+    if a.json:
+        print(json.dumps(out))
+    else:
+        print(f"force observer {'on' if head['force_observer'] else 'off'}, lag compensation "
+              f"{'on' if head['lag_compensation'] else 'off'} ({head['scenario']}, {head['trajectory']}, "
+              f"{head['rate_hz']:g} Hz, latency {head['latency_ms']:g} ms)")
+    bad = [r["seed"] for r in runs if not r["flew"]]
+    if bad:        # the autopilot did not fly the stream to the end: the numbers measure nothing
+        print(f"lockstep: seed(s) {bad}: the vehicle was not armed in its offboard mode at the end",
+              file=sys.stderr)
+        return 1
+    return 0
