@@ -2,7 +2,7 @@
 
     python -m hil lockstep --scenario NAME|FILE --trajectory NAME [--seeds N | --seed K]
         [--rate-hz HZ] [--force-observer on|off] [--lag-compensation on|off] [--config FILE]
-        [--controller NAME] [--duration S] [--latency-ms MS] [--json]
+        [--controller NAME] [--duration S] [--latency-ms MS] [--settle-s S] [--json]
 
 A measuring tool for the outer loop (issue 9), not a flight: no MAVSDK, no flight sequence, no
 take-off, no real-time loop. The plant (:class:`hil.plant.Plant`, the scenario's autopilot
@@ -22,7 +22,9 @@ numbers. What is the same as ``companion fly``:
 - the setpoints are SET_ATTITUDE_TARGET messages packed with pymavlink and fed to the plant, which
   is armed and put in its offboard mode (PX4 OFFBOARD, ArduPilot GUIDED) first.
 
-The vehicle starts at the trajectory's first point, in the air and at rest (:func:`hil.openloop.place`).
+The vehicle starts at the trajectory's first point, in the air and at rest (:func:`hil.openloop.place`),
+and holds it for ``--settle-s`` (the autopilot's estimate settles) before the trajectory, which
+alone is measured.
 The metrics are those of ``companion.core.metrics.tracking_metrics`` (IAE per axis, eq. 25's
 integral of |e|), against the autopilot's estimate and against the plant's truth.
 """
@@ -54,6 +56,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, help="seconds of trajectory (default: all of it)")
     p.add_argument("--latency-ms", type=float, default=5.0,
                    help="telemetry latency added to the plant's link (ms, default 5)")
+    p.add_argument("--settle-s", type=float, default=2.0,
+                   help="hold the start point this long before the trajectory, not measured (default 2: "
+                        "the autopilot's estimate starts off the truth where the scenario has an estimator)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     return p
 
@@ -95,8 +100,9 @@ def _attitude_error_deg(q_cmd: np.ndarray, q_meas: np.ndarray) -> np.ndarray:
 
 
 def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: float | None,
-        latency_s: float) -> dict:
-    """One lockstep flight of the prepared flight ``pr`` (``cli_fly.prepare``) on ``scenario``."""
+        latency_s: float, settle_s: float = 0.0) -> dict:
+    """One lockstep flight of the prepared flight ``pr`` (``cli_fly.prepare``) on ``scenario``:
+    ``settle_s`` holding the start point, then the trajectory (``duration_s`` of it, or all)."""
     from pymavlink.dialects.v20 import common as mavlink
 
     from companion.core import metrics, quaternion as quat
@@ -174,13 +180,17 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
 
         dur = traj.duration_s if duration_s is None else min(duration_s, traj.duration_s)
         n = int(round(dur / dt_c)) + 1
+        n_settle = int(round(settle_s / dt_c))
+        p0 = tuple(float(x) for x in pt0.p)
+        yaw0 = float(traj.sample_f(0.0)[3])
+        zero = (0.0, 0.0, 0.0)
         pending: list[tuple[int, object]] = []          # (step it arrives at, message)
         step = 0
         last_hb = None
         rows_t, rows_ref, rows_est, rows_true, rows_qc, rows_qm = [], [], [], [], [], []
-        for k in range(n):
+        for k in range(-n_settle, n):
             t = k * dt_c
-            target = k * steps_per
+            target = (k + n_settle) * steps_per
             while step < target:
                 plant.step(1)
                 step += 1
@@ -198,14 +208,19 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
                         last_hb = msg
             now = step / hz
             age = now - snap.position_rx_s if snap.position_rx_s is not None else math.nan
-            setp, _info = control.compute(snap, reference(t, lag is not None), hover.h, dt_c, age,
-                                          observe=True)
+            # settling: the start point held (as the service's transition ends there, its t
+            # negative), then the trajectory; the metrics are of the trajectory only
+            ref = (reference(t, lag is not None) if k >= 0 else
+                   Reference(p0, zero, zero, yaw0, t, zero if lag is not None else None))
+            setp, _info = control.compute(snap, ref, hover.h, dt_c, age, observe=True)
             send(setp)
             # the hover-thrust estimate, as FlightService._update_hover fuses it while tracking
             if cfg.hover_estimate and math.isfinite(snap.acc_up):
                 r33 = float(quat.to_rotation_matrix(quat.qnormalize(snap.q))[2, 2])
                 thr_up = thr_filter.update(thr_lag.update(setp.thrust_norm * r33, dt_c), dt_c)
                 hover.update(thr_up, snap.acc_up, dt_c)
+            if k < 0:
+                continue
             rows_t.append(t)
             rows_ref.append(reference(t, False).p)
             rows_est.append(snap.p.copy())
@@ -233,7 +248,7 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
     return {"scenario": scenario_name, "autopilot": scenario["autopilot"], "seed": plant.seed,
             "trajectory": pr.setup.trajectory_name, "controller": pr.setup.controller_name,
             "rate_hz": round(1.0 / dt_c, 6), "duration_s": round(float(ts[-1]), 6),
-            "latency_ms": round(latency_s * 1e3, 6),
+            "latency_ms": round(latency_s * 1e3, 6), "settle_s": round(n_settle * dt_c, 6),
             "force_observer": observer is not None, "lag_compensation": lag is not None,
             "hover_thrust_end": round(hover.h, 4), "mode_end": mode,
             "flew": bool(mode and mode["armed"] and mode["offboard"]),
@@ -276,6 +291,8 @@ def main(argv: list[str] | None = None) -> int:
             raise _ArgError("lockstep: --duration must be > 0")
         if not (math.isfinite(a.latency_ms) and 0.0 <= a.latency_ms <= 1000.0):
             raise _ArgError("lockstep: --latency-ms must be in [0, 1000]")
+        if not (math.isfinite(a.settle_s) and 0.0 <= a.settle_s <= 600.0):
+            raise _ArgError("lockstep: --settle-s must be in [0, 600]")
         from companion.service import cli_fly
         from hil.scenario import load_scenario
         pr0 = cli_fly.prepare(_flight_args(a))         # checks every file once
@@ -291,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     for i, seed in enumerate(seeds):
         pr = pr0 if i == 0 else cli_fly.prepare(_flight_args(a))    # fresh controller memories
         try:
-            r = fly(pr, scenario, a.scenario, seed, a.duration, a.latency_ms / 1e3)
+            r = fly(pr, scenario, a.scenario, seed, a.duration, a.latency_ms / 1e3, a.settle_s)
         except ConfigError as e:
             print(str(e), file=sys.stderr)
             return 2
@@ -300,7 +317,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"seed {r['seed']}: {_line(r)}")
     head = runs[0]
     out = {k: head[k] for k in ("scenario", "autopilot", "trajectory", "controller", "rate_hz",
-                                "duration_s", "latency_ms", "force_observer", "lag_compensation")}
+                                "duration_s", "latency_ms", "settle_s", "force_observer",
+                                "lag_compensation")}
     out["runs"] = [{k: r[k] for k in ("seed", "flew", "estimate", "truth", "attitude_error_deg",
                                       "hover_thrust_end", "mode_end")} for r in runs]
     if len(runs) > 1:

@@ -36,7 +36,7 @@ def test_a_short_flight_on_default_completes_with_bounded_error(capsys, trajecto
     r = run(capsys, "--scenario", "default", "--trajectory", trajectory, "--duration", duration,
             "--seed", "1")
     assert r["autopilot"] == "px4" and r["trajectory"] == trajectory
-    assert r["duration_s"] == pytest.approx(float(duration))
+    assert r["duration_s"] == pytest.approx(float(duration)) and r["settle_s"] == 2.0
     (one,) = r["runs"]
     assert one["flew"] and one["mode_end"] == {"armed": True, "offboard": True}
     # the loop flies the estimate: within 0.1 m per axis on average; the truth is further off by
@@ -85,6 +85,7 @@ def test_seeds_give_one_run_each_and_their_medians(capsys):
     ["--force-observer", "maybe"],
     ["--duration", "-1"],
     ["--latency-ms", "nan"],
+    ["--settle-s", "-1"],
     ["--rate-hz", "5"],
     ["--no-such-option"],
 ])
