@@ -287,8 +287,8 @@ def main(argv: list[str] | None = None) -> int:
         a = parser.parse_args(argv)
         if a.seeds is not None and a.seeds < 1:
             raise _ArgError("lockstep: --seeds must be >= 1")
-        if a.duration is not None and not (math.isfinite(a.duration) and a.duration > 0):
-            raise _ArgError("lockstep: --duration must be > 0")
+        if a.duration is not None and not (math.isfinite(a.duration) and a.duration >= 0.1):
+            raise _ArgError("lockstep: --duration must be at least 0.1 s")
         if not (math.isfinite(a.latency_ms) and 0.0 <= a.latency_ms <= 1000.0):
             raise _ArgError("lockstep: --latency-ms must be in [0, 1000]")
         if not (math.isfinite(a.settle_s) and 0.0 <= a.settle_s <= 600.0):

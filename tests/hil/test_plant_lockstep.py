@@ -84,6 +84,7 @@ def test_seeds_give_one_run_each_and_their_medians(capsys):
     ["--seeds", "2", "--seed", "1"],
     ["--force-observer", "maybe"],
     ["--duration", "-1"],
+    ["--duration", "0.001"],
     ["--latency-ms", "nan"],
     ["--settle-s", "-1"],
     ["--rate-hz", "5"],
