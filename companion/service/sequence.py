@@ -196,7 +196,10 @@ class Sequencer:
         self._write_attempt_marker()
         self.owner.claim(self.snap.mode.mode if self.snap.mode is not None else None)
         self.say("arming")
-        await link.arm()
+        try:
+            await link.arm()
+        except CommandDenied as exc:
+            await self._lost_ack(exc, "armed", self.snap.armed)
         self._check_abort()
         self.say(f"taking off to {cfg.takeoff_altitude_m:.1f} m")
         takeoff_modes = self.owner.takeoff_modes()
@@ -217,6 +220,19 @@ class Sequencer:
         if self._not_in(takeoff_modes, "after the take-off, not in the mode the take-off leaves it in"):
             raise _Aborted()
         await self.clock.sleep(cfg.settle_s / 2)
+
+    async def _lost_ack(self, exc: CommandDenied, state: str, seen: Callable[[], bool]) -> None:
+        """A command that timed out unacknowledged (on a lossy link MAVSDK's retries and their
+        COMMAND_ACKs can all be lost while the vehicle obeyed): go on if the vehicle's heartbeat
+        shows ``state`` within 3 s, else re-raise. Any other refusal is re-raised at once."""
+        if exc.result != "TIMEOUT":
+            raise exc
+        with contextlib.suppress(LinkError):
+            await self._wait_for(f"the heartbeat to show the vehicle {state}", seen, 3.0)
+        if not seen():
+            raise exc
+        self.event("warning", what=exc.what, error=str(exc),
+                   detail=f"no acknowledgement; the heartbeat shows the vehicle {state}")
 
     async def _sequence(self) -> tuple[int, bool]:
         """The whole flight; returns (exit code, landed and disarmed)."""

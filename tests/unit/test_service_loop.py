@@ -1037,3 +1037,40 @@ async def test_a_failsafe_event_keeps_the_logs_clock_stamp_and_names_the_traject
     lines = [f for kind, f in log.events.items if kind == "failsafe"]
     assert lines and all("t_s" not in f for f in lines)
     assert lines[0]["t_traj_s"] == res.failsafes[0]["t_s"] and lines[0]["t_traj_s"] > 0.3
+
+
+# ---------------------------------------------------------------------- a lost acknowledgement
+class LostAckLink(FakeLink):
+    """A lossy link: the arm command's every COMMAND_ACK is lost (MAVSDK's retries time out,
+    ``CommandDenied("arm", "TIMEOUT")``), whether or not the vehicle armed."""
+
+    def __init__(self, obeys: bool):
+        super().__init__()
+        self.obeys = obeys
+
+    async def arm(self):
+        from companion.service.link import CommandDenied
+        if self.obeys:
+            await super().arm()
+        raise CommandDenied("arm", "TIMEOUT")
+
+
+@on_virtual_time
+async def test_an_arm_whose_acknowledgement_was_lost_goes_on_once_the_heartbeat_shows_it_armed():
+    # GIVEN a vehicle that arms but whose acknowledgement is lost (30 % loss on a lossy link)
+    link = LostAckLink(obeys=True)
+    svc, _ = make_service(settings(), link)
+    # WHEN the service flies, THEN the heartbeat's armed flag stands for the lost ACK: it flies
+    res = await fly(svc, link)
+    assert res.exit_code == EXIT_OK, res.reason
+
+
+@on_virtual_time
+async def test_an_arm_that_timed_out_and_did_not_arm_still_stops_the_flight():
+    # GIVEN a vehicle that neither arms nor acknowledges
+    link = LostAckLink(obeys=False)
+    svc, _ = make_service(settings(), link)
+    # WHEN the service flies, THEN it does not go on: the arm failed, nothing is streamed
+    res = await fly(svc, link)
+    assert res.exit_code != EXIT_OK and "arm: TIMEOUT" in res.reason
+    assert link.sent == []
