@@ -174,7 +174,7 @@ class ControlStep:
         obs = self.observer
         offset = force = None
         if obs is not None:
-            force = self._observe(snap, hover_norm, dt_s, observe)
+            force = self._observe(snap.position_count, v, q, hover_norm, dt_s, observe)
             offset = (-force[0], -force[1], -force[2])
         lag = self.lag
         if lag is None:
@@ -215,18 +215,18 @@ class ControlStep:
         return setp, StepInfo(reference=ref, command=cmd, q_target=q_target,
                               thrust_norm_raw=thrust_norm, **extra)
 
-    def _observe(self, snap, hover_norm: float, dt_s: float, observe: bool):
+    def _observe(self, position_count: int, v, q, hover_norm: float, dt_s: float, observe: bool):
         """The force observer's step on the thrust last sent (its estimate, m/s^2 NED); frozen if
-        a limit acted on that step; reset (zero) while the autopilot does not fly our thrust."""
+        a limit acted on that step; reset (zero) while the autopilot does not fly our thrust.
+        ``v``, ``q``: the step's telemetry as floats (read once in :meth:`compute`)."""
         obs = self.observer
         thrust, limited = self._sent
         if not observe or not math.isfinite(thrust):
             obs.reset()
             return obs.estimate
-        q, v = snap.q, snap.v
-        qw, qx, qy, qz = q.tolist() if type(q) is np.ndarray else q
+        qw, qx, qy, qz = q
         ax, ay, az = thrust_accel(thrust, hover_norm, self.g, qw, qx, qy, qz)
-        vx, vy, vz = v.tolist() if type(v) is np.ndarray else v
-        fresh = snap.position_count != self._position_count
-        self._position_count = snap.position_count
+        vx, vy, vz = v
+        fresh = position_count != self._position_count
+        self._position_count = position_count
         return obs.update(vx, vy, vz, ax, ay, az, dt_s, frozen=limited, fresh=fresh)
