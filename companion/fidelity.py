@@ -15,10 +15,13 @@ ULogs, read with pyulog) gets its counterpart on the plant, side by side:
 - ``native``: PX4's own position control on the spiral: the recorded ``trajectory_setpoint``
   stream of ``spiral-px4-native.ulg`` (position, velocity, acceleration) replayed into the plant's
   position controller; IAE per axis of estimate minus setpoint over the spiral, both sides;
-- ``spiral``: the companion's spiral flown closed loop on the plant (``companion fly --trajectory
-  spiral --scenario S``, real time, one flight per seed): IAE per axis, RMS, the tracking error's
-  share above 1 Hz, commanded-against-measured attitude percentiles, against the recorded
-  ``spiral-attitude`` figures.
+- ``spiral``: the companion's spiral flown closed loop on the plant (``python -m hil lockstep
+  --trajectory spiral --scenario S``: the companion's control step against the plant on the
+  plant's clock, so the machine's load cannot change the figures), the plant's clock at the
+  recording's ratio of PX4's clock to the companion's (:func:`clock_ratio`: PX4 SITL ran 3 % slow
+  in the recorded spiral): IAE per axis, the tracking error's share above 1 Hz,
+  commanded-against-measured attitude percentiles, against the recorded ``spiral-attitude``
+  figures.
 
 Medians over ``--seeds`` runs (the plant's seed is the run's index). The plant runs as
 subprocesses: nothing here imports ``hil``. ``--json``: the last line of stdout is the whole
@@ -111,6 +114,48 @@ SLICE_TOPICS = {
 }
 
 
+CLOCK_FILE = "spiral-attitude.clock.json"
+
+
+def clock_ratio(ref_dir: Path) -> dict:
+    """PX4's clock against the companion's in the recorded spiral (PX4 seconds per companion second).
+
+    Each tracking row of the companion's ``flight.csv`` holds the last LOCAL_POSITION_NED it had,
+    PX4's ``vehicle_local_position`` sample to the float32 bit; the row's ``t_loop_s`` is the
+    companion's clock and the matched sample's timestamp PX4's, and the slope of the one against the
+    other (least squares) is the ratio. A PX4 SITL that cannot keep up with real time runs below 1
+    (the reference's spiral: 0.968). Read from ``spiral-attitude.clock.json`` (the slice) when the
+    flight log is not there; 1.0 if neither is."""
+    ref_dir = Path(ref_dir)
+    csv_path = ref_dir / "spiral-attitude.flight" / "flight.csv"
+    if not csv_path.exists():
+        f = ref_dir / CLOCK_FILE
+        if f.exists():
+            try:
+                return json.loads(f.read_text())
+            except ValueError as e:
+                raise FidelityError(f"{f}: not JSON ({e})") from None
+        return {"px4_s_per_companion_s": 1.0, "samples": 0, "from": "not measured (no flight log)"}
+    import csv
+    lp = read_ulog(ref_dir / "spiral-attitude.ulg", ["vehicle_local_position"])["vehicle_local_position"]
+    at = {(float(x), float(y), float(z)): float(t) for x, y, z, t in
+          zip(lp["x"].astype(np.float32), lp["y"].astype(np.float32), lp["z"].astype(np.float32), lp["t"])}
+    tc, tp = [], []
+    with open(csv_path, newline="") as fh:
+        for r in csv.DictReader(fh):
+            if not _is_tracking(r):
+                continue
+            key = tuple(float(np.float32(float(r[k]))) for k in ("p_x_m", "p_y_m", "p_z_m"))
+            if key in at:
+                tc.append(float(r["t_loop_s"]))
+                tp.append(at[key])
+    if len(tc) < 100:
+        raise FidelityError(f"{csv_path}: {len(tc)} tracking rows match the ULog's estimate (need 100)")
+    slope = float(np.polyfit(np.array(tc), np.array(tp), 1)[0])
+    return {"px4_s_per_companion_s": round(slope, 5), "samples": len(tc),
+            "from": "spiral-attitude.flight/flight.csv t_loop_s against spiral-attitude.ulg vehicle_local_position"}
+
+
 def write_slice(ref_dir: Path, out_dir: Path) -> list[Path]:
     """Keep only what the parts read of each ULog (``<name>.topics.npz``, float32 values, times
     in float64) and the JSON figures: a reference small enough to commit for the tests."""
@@ -132,6 +177,9 @@ def write_slice(ref_dir: Path, out_dir: Path) -> list[Path]:
         if (Path(ref_dir) / name).exists():
             shutil.copy(Path(ref_dir) / name, out_dir / name)
             written.append(out_dir / name)
+    if (Path(ref_dir) / "spiral-attitude.flight" / "flight.csv").exists():
+        (out_dir / CLOCK_FILE).write_text(json.dumps(clock_ratio(ref_dir), indent=1) + "\n")
+        written.append(out_dir / CLOCK_FILE)
     return written
 
 
@@ -416,30 +464,24 @@ def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None,
     except (OSError, ValueError) as e:
         raise FidelityError(f"{rec_json}: cannot read ({e})") from None
     ref_fig = json.loads((ref_dir / "reference.json").read_text()).get("spiral-attitude", {})
-    runs, failed = [], []
-    with tempfile.TemporaryDirectory() as tmp:
-        base = Path(out_dir) / "flights" if out_dir else Path(tmp)
-        base.mkdir(parents=True, exist_ok=True)
-        sc_path = _scenario_with_seed(scenario, Path(tmp))
-        for seed in range(seeds):
-            sc_file = sc_path(seed)
-            cmd = [sys.executable, "-m", "companion", "fly", "--trajectory", "spiral", "--scenario",
-                   str(sc_file), "--log-dir", str(base / f"seed{seed}"), "--json"]
-            if fly_config:
-                cmd += ["--config", fly_config]
-            proc = subprocess.run(cmd, capture_output=True, text=True, cwd=_repo_root(), env=_env(),
-                                  timeout=600)
-            lines = [ln for ln in proc.stdout.strip().splitlines() if ln.startswith("{")]
-            if not lines:
-                raise FidelityError(f"companion fly failed (seed {seed}): {proc.stderr.strip()[-300:]}")
-            summary = json.loads(lines[-1])
-            if not summary.get("completed"):
-                failed.append({"seed": seed, "reason": summary.get("reason", "")})
-                continue
-            runs.append(_flight_figures(summary))
+    clock = clock_ratio(ref_dir)
+    cmd = [sys.executable, "-m", "hil", "lockstep", "--trajectory", "spiral", "--scenario", scenario,
+           "--seeds", str(seeds), "--clock-ratio", str(clock["px4_s_per_companion_s"]), "--json"]
+    if fly_config:
+        cmd += ["--config", fly_config]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=_repo_root(), env=_env(), timeout=3600)
+    lines = [ln for ln in proc.stdout.strip().splitlines() if ln.startswith("{")]
+    if not lines:
+        raise FidelityError(f"hil lockstep failed: {proc.stderr.strip()[-300:]}")
+    out = json.loads(lines[-1])
+    if out_dir:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        (Path(out_dir) / "spiral-lockstep.json").write_text(json.dumps(out, indent=1))
+    runs = [_lockstep_figures(r) for r in out["runs"] if r["flew"]]
+    failed = [{"seed": r["seed"], "reason": "not armed in offboard at the end"} for r in out["runs"] if not r["flew"]]
     if not runs:
-        return {"recorded": {"iae": json.loads(rec_json.read_text())["iae"]}, "plant": None,
-                "failed": failed, "checks": {}}
+        return {"recorded": {"iae": rec["iae"]}, "plant": None, "failed": failed, "checks": {},
+                "clock_ratio": clock}
     med = {a: float(np.median([r["iae"][a] for r in runs])) for a in ("x", "y", "z", "total")}
     share = {a: float(np.median([r["share_above_1hz"][a] for r in runs])) for a in AXES}
     att = {k: float(np.median([r["attitude_error"][k] for r in runs])) for k in ("p50_deg", "p95_deg")}
@@ -454,38 +496,17 @@ def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None,
                          "tracking_error": ref_fig.get("tracking_error")},
             "plant": {"iae": med, "share_above_1hz": share, "attitude_error": att,
                       "runs": [r["iae"] for r in runs]},
-            "failed": failed, "checks": checks}
+            "clock_ratio": clock, "failed": failed, "checks": checks}
 
 
-def _scenario_with_seed(scenario: str, tmp: Path):
-    import yaml
-
-    from companion.config import resolve_preset
-    data = yaml.safe_load(resolve_preset("scenarios", scenario).read_text()) or {}
-
-    def path(seed: int) -> Path:
-        p = tmp / f"scenario_seed{seed}.yaml"
-        p.write_text(yaml.safe_dump({**data, "seed": seed}, sort_keys=False))
-        return p
-    return path
-
-
-def _flight_figures(summary: dict) -> dict:
-    log_dir = Path(summary["log_dir"])
-    import csv
-    with open(log_dir / "flight.csv", newline="") as f:
-        rows = [r for r in csv.DictReader(f)]
-    track = [r for r in rows if r["phase"] and _is_tracking(r)]
-    t = np.array([float(r["t_s"]) for r in track])
-    e = np.array([[float(r[f"e_{a}_m"]) for a in AXES] for r in track])
-    q = np.array([[float(r[k]) for k in ("q_w", "q_x", "q_y", "q_z")] for r in track])
-    qd = np.array([[float(r[k]) for k in ("q_d_w", "q_d_x", "q_d_y", "q_d_z")] for r in track])
-    grid, eg = fs.resample(t, e, 0.02)
-    share = {a: fs.share_above_hz(eg[:, i], 0.02) for i, a in enumerate(AXES)}
-    dots = np.clip(np.abs(np.sum(q * qd, axis=1)), 0, 1)
-    ang = np.degrees(2 * np.arccos(dots))
-    return {"iae": summary["iae"], "share_above_1hz": share,
-            "attitude_error": {"p50_deg": float(np.percentile(ang, 50)), "p95_deg": float(np.percentile(ang, 95))}}
+def _lockstep_figures(run: dict) -> dict:
+    """One ``hil lockstep`` run's figures in this part's terms (the attitude error is the whole
+    rotation between commanded and measured, as the recorded figure is)."""
+    e, q = run["estimate"], run["attitude_error_deg"]
+    iae = dict(zip(AXES, e["iae_m_s"]))
+    iae["total"] = e["iae_total_m_s"]
+    return {"iae": iae, "share_above_1hz": dict(zip(AXES, e["share_above_1hz"])),
+            "attitude_error": {"p50_deg": q["rotation_p50"], "p95_deg": q["rotation_p95"]}}
 
 
 def _is_tracking(row: dict) -> bool:
@@ -507,7 +528,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, metavar="DIR", help="fidelity.json and figures here")
     p.add_argument("--json", action="store_true", help="the last line of stdout is JSON")
     p.add_argument("--fly-config", default=None, metavar="FILE",
-                   help="companion.yaml for the spiral flights [the shipped one]")
+                   help="companion.yaml for the spiral (lockstep) flights [the shipped one]")
     p.add_argument("--make-slice", default=None, metavar="DIR",
                    help="write the parts' topics of the reference's ULogs to DIR (for tests) and stop")
     return p

@@ -2,7 +2,7 @@
 
     python -m hil lockstep --scenario NAME|FILE --trajectory NAME [--seeds N | --seed K]
         [--rate-hz HZ] [--force-observer on|off] [--lag-compensation on|off] [--config FILE]
-        [--controller NAME] [--duration S] [--latency-ms MS] [--settle-s S] [--json]
+        [--controller NAME] [--duration S] [--latency-ms MS] [--settle-s S] [--clock-ratio R] [--json]
 
 A measuring tool for the outer loop (issue 9), not a flight: no MAVSDK, no flight sequence, no
 take-off, no real-time loop. The plant (:class:`hil.plant.Plant`, the scenario's autopilot
@@ -22,6 +22,12 @@ numbers. What is the same as ``companion fly``:
 - the setpoints are SET_ATTITUDE_TARGET messages packed with pymavlink and fed to the plant, which
   is armed and put in its offboard mode (PX4 OFFBOARD, ArduPilot GUIDED) first.
 
+``--clock-ratio R`` runs the plant's clock at R plant seconds per second of the companion's (1: the
+same clock). A PX4 SITL that cannot keep up with real time is such a plant: in the px4-sih
+reference's spiral PX4's clock ran 0.968 of the companion's (``companion fidelity`` measures it
+from the recording and flies its counterpart at it), so the vehicle answered the companion's
+commands 3 % slower than the companion's clock expected and its velocities read 3 % high.
+
 The vehicle starts at the trajectory's first point, in the air and at rest (:func:`hil.openloop.place`),
 and holds it for ``--settle-s`` (the autopilot's estimate settles) before the trajectory, which
 alone is measured.
@@ -38,6 +44,7 @@ import sys
 
 import numpy as np
 
+from companion import fidelity_stats as fs
 from companion.config import ConfigError
 
 def _parser() -> argparse.ArgumentParser:
@@ -59,6 +66,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--settle-s", type=float, default=2.0,
                    help="hold the start point this long before the trajectory, not measured (default 2: "
                         "the autopilot's estimate starts off the truth where the scenario has an estimator)")
+    p.add_argument("--clock-ratio", type=float, default=1.0,
+                   help="plant seconds per second of the companion's clock (default 1; a slow SITL < 1)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     return p
 
@@ -100,9 +109,10 @@ def _attitude_error_deg(q_cmd: np.ndarray, q_meas: np.ndarray) -> np.ndarray:
 
 
 def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: float | None,
-        latency_s: float, settle_s: float = 0.0) -> dict:
+        latency_s: float, settle_s: float = 0.0, clock_ratio: float = 1.0) -> dict:
     """One lockstep flight of the prepared flight ``pr`` (``cli_fly.prepare``) on ``scenario``:
-    ``settle_s`` holding the start point, then the trajectory (``duration_s`` of it, or all)."""
+    ``settle_s`` holding the start point, then the trajectory (``duration_s`` of it, or all), the
+    plant's clock at ``clock_ratio`` plant seconds per companion second."""
     from pymavlink.dialects.v20 import common as mavlink
 
     from companion.core import metrics, quaternion as quat
@@ -166,8 +176,8 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
             return Reference(pp, vv, aa, yaw, t, traj.jerk_f(t) if with_jerk else None)
 
         dt_c = cfg.step_s
-        hz = plant.physics_hz
-        steps_per = int(round(hz * dt_c))
+        hz = plant.physics_hz * clock_ratio       # plant steps per second of the companion's clock
+        steps_per = hz * dt_c
         lat_steps = int(round(latency_s * hz))
         # the first setpoint goes out before arming and the mode switch (the stream comes first)
         snap.p, snap.v = np.array(pt0.p, dtype=float), np.zeros(3)
@@ -190,7 +200,7 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
         rows_t, rows_ref, rows_est, rows_true, rows_qc, rows_qm = [], [], [], [], [], []
         for k in range(-n_settle, n):
             t = k * dt_c
-            target = (k + n_settle) * steps_per
+            target = int(round((k + n_settle) * steps_per))
             while step < target:
                 plant.step(1)
                 step += 1
@@ -239,6 +249,12 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
     m_est = metrics.tracking_metrics(ts, pref, pest)
     m_true = metrics.tracking_metrics(ts, pref, ptrue)
     att = _attitude_error_deg(np.array(rows_qc), np.array(rows_qm))
+    # the whole rotation between commanded and measured (heading included), as companion
+    # fidelity measures the recorded flight's
+    rot = np.degrees(2 * np.arccos(np.clip(np.abs((np.array(rows_qc) * np.array(rows_qm)).sum(1)), 0.0, 1.0)))
+    # the tracking error's share of variance above 1 Hz per axis (white noise puts 40-95 % there)
+    grid, e_grid = fs.resample(ts, pest - pref, 0.02)
+    share = [round(fs.share_above_hz(e_grid[:, i], 0.02), 5) for i in range(3)]
 
     def block(m):
         return {"iae_m_s": [round(float(x), 4) for x in m.iae], "iae_total_m_s": round(m.iae_total, 4),
@@ -252,15 +268,19 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
             "force_observer": observer is not None, "lag_compensation": lag is not None,
             "hover_thrust_end": round(hover.h, 4), "mode_end": mode,
             "flew": bool(mode and mode["armed"] and mode["offboard"]),
-            "estimate": block(m_est), "truth": block(m_true),
+            "estimate": {**block(m_est), "share_above_1hz": share}, "truth": block(m_true),
+            "clock_ratio": clock_ratio,
             "attitude_error_deg": {"p50": round(float(np.percentile(att, 50)), 3),
-                                   "p95": round(float(np.percentile(att, 95)), 3)}}
+                                   "p95": round(float(np.percentile(att, 95)), 3),
+                                   "rotation_p50": round(float(np.percentile(rot, 50)), 3),
+                                   "rotation_p95": round(float(np.percentile(rot, 95)), 3)}}
 
 
 #: the figures the medians are taken of (path in the per-seed result)
 _MEDIAN_KEYS = (("estimate", "iae_total_m_s"), ("estimate", "rms_3d_m"), ("estimate", "max_dev_m"),
                 ("truth", "iae_total_m_s"), ("truth", "rms_3d_m"), ("truth", "max_dev_m"),
-                ("attitude_error_deg", "p50"), ("attitude_error_deg", "p95"))
+                ("attitude_error_deg", "p50"), ("attitude_error_deg", "p95"),
+                ("attitude_error_deg", "rotation_p50"), ("attitude_error_deg", "rotation_p95"))
 
 
 def medians(runs: list[dict]) -> dict:
@@ -269,6 +289,8 @@ def medians(runs: list[dict]) -> dict:
         out.setdefault(a, {})[b] = round(statistics.median(r[a][b] for r in runs), 4)
     for a in ("estimate", "truth"):
         out[a]["iae_m_s"] = [round(statistics.median(r[a]["iae_m_s"][i] for r in runs), 4) for i in range(3)]
+    out["estimate"]["share_above_1hz"] = [round(statistics.median(r["estimate"]["share_above_1hz"][i] for r in runs), 5)
+                                          for i in range(3)]
     return out
 
 
@@ -293,6 +315,8 @@ def main(argv: list[str] | None = None) -> int:
             raise _ArgError("lockstep: --latency-ms must be in [0, 1000]")
         if not (math.isfinite(a.settle_s) and 0.0 <= a.settle_s <= 600.0):
             raise _ArgError("lockstep: --settle-s must be in [0, 600]")
+        if not (math.isfinite(a.clock_ratio) and 0.1 <= a.clock_ratio <= 10.0):
+            raise _ArgError("lockstep: --clock-ratio must be in [0.1, 10]")
         from companion.service import cli_fly
         from hil.scenario import load_scenario
         pr0 = cli_fly.prepare(_flight_args(a))         # checks every file once
@@ -308,7 +332,7 @@ def main(argv: list[str] | None = None) -> int:
     for i, seed in enumerate(seeds):
         pr = pr0 if i == 0 else cli_fly.prepare(_flight_args(a))    # fresh controller memories
         try:
-            r = fly(pr, scenario, a.scenario, seed, a.duration, a.latency_ms / 1e3, a.settle_s)
+            r = fly(pr, scenario, a.scenario, seed, a.duration, a.latency_ms / 1e3, a.settle_s, a.clock_ratio)
         except ConfigError as e:
             print(str(e), file=sys.stderr)
             return 2
@@ -317,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"seed {r['seed']}: {_line(r)}")
     head = runs[0]
     out = {k: head[k] for k in ("scenario", "autopilot", "trajectory", "controller", "rate_hz",
-                                "duration_s", "latency_ms", "settle_s", "force_observer",
+                                "duration_s", "latency_ms", "settle_s", "clock_ratio", "force_observer",
                                 "lag_compensation")}
     out["runs"] = [{k: r[k] for k in ("seed", "flew", "estimate", "truth", "attitude_error_deg",
                                       "hover_thrust_end", "mode_end")} for r in runs]
