@@ -2,7 +2,8 @@
 
     python -m hil lockstep --scenario NAME|FILE --trajectory NAME [--seeds N | --seed K]
         [--rate-hz HZ] [--force-observer on|off] [--lag-compensation on|off] [--config FILE]
-        [--controller NAME] [--duration S] [--latency-ms MS] [--settle-s S] [--clock-ratio R] [--json]
+        [--controller NAME] [--duration S] [--latency-ms MS] [--settle-s S] [--clock-ratio R]
+        [--speed] [--json]
 
 A measuring tool for the outer loop (issue 9), not a flight: no MAVSDK, no flight sequence, no
 take-off, no real-time loop. The plant (:class:`hil.plant.Plant`, the scenario's autopilot
@@ -41,6 +42,7 @@ import json
 import math
 import statistics
 import sys
+import time
 
 import numpy as np
 
@@ -68,6 +70,8 @@ def _parser() -> argparse.ArgumentParser:
                         "the autopilot's estimate starts off the truth where the scenario has an estimator)")
     p.add_argument("--clock-ratio", type=float, default=1.0,
                    help="plant seconds per second of the companion's clock (default 1; a slow SITL < 1)")
+    p.add_argument("--speed", action="store_true",
+                   help="also report the CPU time and x real time of each flight (they vary run to run)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     return p
 
@@ -198,9 +202,12 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
         step = 0
         last_hb = None
         rows_t, rows_ref, rows_est, rows_true, rows_qc, rows_qm = [], [], [], [], [], []
+        cpu0 = time.process_time()
+        cpu_plant = 0.0
         for k in range(-n_settle, n):
             t = k * dt_c
             target = int(round((k + n_settle) * steps_per))
+            c0 = time.process_time()
             while step < target:
                 plant.step(1)
                 step += 1
@@ -216,6 +223,7 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
                         tele.on_attitude(rx_s, msg.to_dict())
                     elif mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
                         last_hb = msg
+            cpu_plant += time.process_time() - c0
             now = step / hz
             age = now - snap.position_rx_s if snap.position_rx_s is not None else math.nan
             # settling: the start point held (as the service's transition ends there, its t
@@ -237,6 +245,7 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
             rows_true.append(np.array(plant.x[0:3]))
             rows_qc.append(np.array(setp.q, dtype=float))
             rows_qm.append(snap.q.copy())
+        cpu = time.process_time() - cpu0
         mode = (None if last_hb is None else
                 {"armed": bool(last_hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
                  "offboard": (int(last_hb.custom_mode) >> 16 & 0xFF) == 6 if autopilot == "px4"
@@ -267,6 +276,12 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
             "latency_ms": round(latency_s * 1e3, 6), "settle_s": round(n_settle * dt_c, 6),
             "force_observer": observer is not None, "lag_compensation": lag is not None,
             "hover_thrust_end": round(hover.h, 4), "mode_end": mode,
+            # speed (CPU time, not wall: the load of a shared machine stretches wall time): the
+            # simulated seconds per CPU second of the whole flight, and of the plant's side alone
+            # (physics, autopilot, telemetry packed and decoded)
+            "speed": {"cpu_s": round(cpu, 3), "x_real_time": round(step / plant.physics_hz / cpu, 2),
+                      "plant_us_per_step": round(1e6 * cpu_plant / max(step, 1), 1),
+                      "plant_x_real_time": round(step / plant.physics_hz / max(cpu_plant, 1e-9), 2)},
             "flew": bool(mode and mode["armed"] and mode["offboard"]),
             "estimate": {**block(m_est), "share_above_1hz": share}, "truth": block(m_true),
             "clock_ratio": clock_ratio,
@@ -339,12 +354,16 @@ def main(argv: list[str] | None = None) -> int:
         runs.append(r)
         if not a.json:
             print(f"seed {r['seed']}: {_line(r)}")
+            if a.speed:
+                sp = r["speed"]
+                print(f"  CPU {sp['cpu_s']:.2f} s: {sp['x_real_time']:.1f}x real time (the plant's side "
+                      f"{sp['plant_us_per_step']:.0f} us per physics step, {sp['plant_x_real_time']:.1f}x)")
     head = runs[0]
     out = {k: head[k] for k in ("scenario", "autopilot", "trajectory", "controller", "rate_hz",
                                 "duration_s", "latency_ms", "settle_s", "clock_ratio", "force_observer",
                                 "lag_compensation")}
-    out["runs"] = [{k: r[k] for k in ("seed", "flew", "estimate", "truth", "attitude_error_deg",
-                                      "hover_thrust_end", "mode_end")} for r in runs]
+    keys = ("seed", "flew", "estimate", "truth", "attitude_error_deg", "hover_thrust_end", "mode_end")
+    out["runs"] = [{k: r[k] for k in keys + (("speed",) if a.speed else ())} for r in runs]
     if len(runs) > 1:
         out["median"] = medians(runs)
         if not a.json:
