@@ -283,6 +283,12 @@ def replay_open_loop(stream: SetpointStream | PositionStream, initial: InitialSt
             mode = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, _ARDUPILOT_GUIDED, 0)
         plant.feed(gcs.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
                                            mode[0], mode[1], mode[2], 0, 0, 0, 0).pack(gcs))
+        # nothing here reads the telemetry (the response is sampled from the plant): its streams
+        # are stopped, each message built and packed only to be dropped was a tenth of the step
+        from hil.telemetry import DEFAULT_RATES_HZ
+        for mid in DEFAULT_RATES_HZ:
+            plant.feed(gcs.command_long_encode(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                               mid, -1, 0, 0, 0, 0, 0).pack(gcs))
         fed = 1
         steps_at = np.rint((stream.t_s - t0) / dt).astype(np.int64)
         end_step = int(steps_at[-1] + round(tail_s / dt))
