@@ -124,8 +124,6 @@ class Quadrotor:
 
         self._stage = stage
         self._deriv = deriv
-        # deriv's constants, for step_flat's inlined copy of it
-        self._dc = (k1, k2, k3, cx, cy, cz, k4, k5, k6)
 
     # -- state conversion ------------------------------------------------------------------------
     @staticmethod
@@ -258,82 +256,35 @@ class Quadrotor:
         F0 = stage(r1, r2, r3, r4, awx, awy, awz, bx, by, bz)
         Fh = stage(h1, h2, h3, h4, awx, awy, awz, bx, by, bz)
         F1 = stage(e1, e2, e3, e4, awx, awy, awz, bx, by, bz)
-        # RK4 on eq. 7; the four evaluations of ``deriv`` written out (the same arithmetic, in the
-        # same order: bit for bit its results) -- a function call each costs a third of the step
-        k1, k2, k3, cx, cy, cz, k4, k5, k6 = self._dc
+        deriv = self._deriv
+
         px, py, pz, vx, vy, vz, qw, qx, qy, qz, wp, wq, wr = x[:13]
         hh = 0.5 * dt_s
-        # a = deriv(state, F0)
-        t, f1, f2, f3, f4, f5, f6 = F0
-        a0 = -t * 2.0 * (qw * qy + qx * qz) - k1 * vx + f1
-        a1 = -t * 2.0 * (qy * qz - qw * qx) - k2 * vy + f2
-        a2 = -t * (1.0 - 2.0 * (qx * qx + qy * qy)) - k3 * vz + f3
-        a3 = 0.5 * (-qx * wp - qy * wq - qz * wr)
-        a4 = 0.5 * (qw * wp + qy * wr - qz * wq)
-        a5 = 0.5 * (qw * wq - qx * wr + qz * wp)
-        a6 = 0.5 * (qw * wr + qx * wq - qy * wp)
-        a7 = f4 + cx * wq * wr - k4 * wp
-        a8 = f5 + cy * wr * wp - k5 * wq
-        a9 = f6 + cz * wp * wq - k6 * wr
-        # b = deriv(state + hh a, Fh)
-        v2x, v2y, v2z = vx + hh * a0, vy + hh * a1, vz + hh * a2
-        sw, sx, sy, sz = qw + hh * a3, qx + hh * a4, qy + hh * a5, qz + hh * a6
-        sp, sq, sr = wp + hh * a7, wq + hh * a8, wr + hh * a9
-        t, f1, f2, f3, f4, f5, f6 = Fh
-        b0 = -t * 2.0 * (sw * sy + sx * sz) - k1 * v2x + f1
-        b1 = -t * 2.0 * (sy * sz - sw * sx) - k2 * v2y + f2
-        b2 = -t * (1.0 - 2.0 * (sx * sx + sy * sy)) - k3 * v2z + f3
-        b3 = 0.5 * (-sx * sp - sy * sq - sz * sr)
-        b4 = 0.5 * (sw * sp + sy * sr - sz * sq)
-        b5 = 0.5 * (sw * sq - sx * sr + sz * sp)
-        b6 = 0.5 * (sw * sr + sx * sq - sy * sp)
-        b7 = f4 + cx * sq * sr - k4 * sp
-        b8 = f5 + cy * sr * sp - k5 * sq
-        b9 = f6 + cz * sp * sq - k6 * sr
-        # c = deriv(state + hh b, Fh)
-        v3x, v3y, v3z = vx + hh * b0, vy + hh * b1, vz + hh * b2
-        sw, sx, sy, sz = qw + hh * b3, qx + hh * b4, qy + hh * b5, qz + hh * b6
-        sp, sq, sr = wp + hh * b7, wq + hh * b8, wr + hh * b9
-        c0 = -t * 2.0 * (sw * sy + sx * sz) - k1 * v3x + f1
-        c1_ = -t * 2.0 * (sy * sz - sw * sx) - k2 * v3y + f2
-        c2_ = -t * (1.0 - 2.0 * (sx * sx + sy * sy)) - k3 * v3z + f3
-        c3_ = 0.5 * (-sx * sp - sy * sq - sz * sr)
-        c4_ = 0.5 * (sw * sp + sy * sr - sz * sq)
-        c5 = 0.5 * (sw * sq - sx * sr + sz * sp)
-        c6 = 0.5 * (sw * sr + sx * sq - sy * sp)
-        c7 = f4 + cx * sq * sr - k4 * sp
-        c8 = f5 + cy * sr * sp - k5 * sq
-        c9 = f6 + cz * sp * sq - k6 * sr
-        # d = deriv(state + dt c, F1)
-        v4x, v4y, v4z = vx + dt_s * c0, vy + dt_s * c1_, vz + dt_s * c2_
-        sw, sx, sy, sz = qw + dt_s * c3_, qx + dt_s * c4_, qy + dt_s * c5, qz + dt_s * c6
-        sp, sq, sr = wp + dt_s * c7, wq + dt_s * c8, wr + dt_s * c9
-        t, f1, f2, f3, f4, f5, f6 = F1
-        d0 = -t * 2.0 * (sw * sy + sx * sz) - k1 * v4x + f1
-        d1 = -t * 2.0 * (sy * sz - sw * sx) - k2 * v4y + f2
-        d2 = -t * (1.0 - 2.0 * (sx * sx + sy * sy)) - k3 * v4z + f3
-        d3 = 0.5 * (-sx * sp - sy * sq - sz * sr)
-        d4 = 0.5 * (sw * sp + sy * sr - sz * sq)
-        d5 = 0.5 * (sw * sq - sx * sr + sz * sp)
-        d6 = 0.5 * (sw * sr + sx * sq - sy * sp)
-        d7 = f4 + cx * sq * sr - k4 * sp
-        d8 = f5 + cy * sr * sp - k5 * sq
-        d9 = f6 + cz * sp * sq - k6 * sr
+        a = deriv(vx, vy, vz, qw, qx, qy, qz, wp, wq, wr, F0)
+        v2 = (vx + hh * a[0], vy + hh * a[1], vz + hh * a[2])
+        b = deriv(v2[0], v2[1], v2[2], qw + hh * a[3], qx + hh * a[4], qy + hh * a[5],
+                  qz + hh * a[6], wp + hh * a[7], wq + hh * a[8], wr + hh * a[9], Fh)
+        v3 = (vx + hh * b[0], vy + hh * b[1], vz + hh * b[2])
+        c = deriv(v3[0], v3[1], v3[2], qw + hh * b[3], qx + hh * b[4], qy + hh * b[5],
+                  qz + hh * b[6], wp + hh * b[7], wq + hh * b[8], wr + hh * b[9], Fh)
+        v4 = (vx + dt_s * c[0], vy + dt_s * c[1], vz + dt_s * c[2])
+        d = deriv(v4[0], v4[1], v4[2], qw + dt_s * c[3], qx + dt_s * c[4], qy + dt_s * c[5],
+                  qz + dt_s * c[6], wp + dt_s * c[7], wq + dt_s * c[8], wr + dt_s * c[9], F1)
         s6 = dt_s / 6.0
         # position: its derivative is the velocity at each stage
-        px += s6 * (vx + 2.0 * v2x + 2.0 * v3x + v4x)
-        py += s6 * (vy + 2.0 * v2y + 2.0 * v3y + v4y)
-        pz += s6 * (vz + 2.0 * v2z + 2.0 * v3z + v4z)
-        vx += s6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
-        vy += s6 * (a1 + 2.0 * b1 + 2.0 * c1_ + d1)
-        vz += s6 * (a2 + 2.0 * b2 + 2.0 * c2_ + d2)
-        qw += s6 * (a3 + 2.0 * b3 + 2.0 * c3_ + d3)
-        qx += s6 * (a4 + 2.0 * b4 + 2.0 * c4_ + d4)
-        qy += s6 * (a5 + 2.0 * b5 + 2.0 * c5 + d5)
-        qz += s6 * (a6 + 2.0 * b6 + 2.0 * c6 + d6)
-        wp += s6 * (a7 + 2.0 * b7 + 2.0 * c7 + d7)
-        wq += s6 * (a8 + 2.0 * b8 + 2.0 * c8 + d8)
-        wr += s6 * (a9 + 2.0 * b9 + 2.0 * c9 + d9)
+        px += s6 * (vx + 2.0 * v2[0] + 2.0 * v3[0] + v4[0])
+        py += s6 * (vy + 2.0 * v2[1] + 2.0 * v3[1] + v4[1])
+        pz += s6 * (vz + 2.0 * v2[2] + 2.0 * v3[2] + v4[2])
+        vx += s6 * (a[0] + 2.0 * b[0] + 2.0 * c[0] + d[0])
+        vy += s6 * (a[1] + 2.0 * b[1] + 2.0 * c[1] + d[1])
+        vz += s6 * (a[2] + 2.0 * b[2] + 2.0 * c[2] + d[2])
+        qw += s6 * (a[3] + 2.0 * b[3] + 2.0 * c[3] + d[3])
+        qx += s6 * (a[4] + 2.0 * b[4] + 2.0 * c[4] + d[4])
+        qy += s6 * (a[5] + 2.0 * b[5] + 2.0 * c[5] + d[5])
+        qz += s6 * (a[6] + 2.0 * b[6] + 2.0 * c[6] + d[6])
+        wp += s6 * (a[7] + 2.0 * b[7] + 2.0 * c[7] + d[7])
+        wq += s6 * (a[8] + 2.0 * b[8] + 2.0 * c[8] + d[8])
+        wr += s6 * (a[9] + 2.0 * b[9] + 2.0 * c[9] + d[9])
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
         on_ground = 0.0

@@ -8,8 +8,9 @@ recorded flights with issue 14's thresholds, for the parts that meet them (media
   variance above 1 Hz;
 - PX4's own position control on the spiral: total IAE within 25 %.
 
-The companion's closed-loop spiral needs real-time MAVSDK flights (`--parts spiral`) and is not
-run here.
+The companion's closed-loop spiral (`--parts spiral`: lockstep, at the recording's clock ratio) is
+not asserted here: its total and vertical IAE are not yet within the issue's thresholds
+(docs/plant.md).
 """
 from __future__ import annotations
 

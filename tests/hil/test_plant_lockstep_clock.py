@@ -13,15 +13,7 @@ import pytest
 
 from companion import fidelity
 from hil.lockstep import main
-
-REPO = Path(__file__).resolve().parents[2]
-
-
-def run(capsys, *argv) -> dict:
-    rc = main(["--json", *argv])
-    out = capsys.readouterr().out.strip().splitlines()
-    assert rc == 0, out
-    return json.loads(out[-1])
+from tests.hil.test_plant_lockstep import REPO, run
 
 
 def test_a_slow_plant_clock_lags_the_companion_s_trajectory_more(capsys):
