@@ -631,7 +631,9 @@ def format_result(r: dict) -> str:
         if s["failed"]:
             lines.append(f"companion spiral: {len(s['failed'])} flight(s) did not complete and are left out")
         a, b = s["recorded"]["iae"], s["plant"]["iae"]
-        lines.append(f"companion spiral, IAE x / y / z / total (m s): recorded {a['x']:.2f} / {a['y']:.2f} / "
+        lines.append(f"companion spiral (lockstep, the plant's clock at the recording's "
+                     f"{s['clock_ratio']['px4_s_per_companion_s']:.4f} of the companion's):")
+        lines.append(f"  IAE x / y / z / total (m s): recorded {a['x']:.2f} / {a['y']:.2f} / "
                      f"{a['z']:.2f} / {a['total']:.2f}, plant {b['x']:.2f} / {b['y']:.2f} / {b['z']:.2f} / "
                      f"{b['total']:.2f}")
         lines.append("  " + ", ".join(f"{k} {ok(v).strip()}" for k, v in s["checks"].items()))
