@@ -13,8 +13,14 @@ trajectory: spiral          # configs/trajectories/: default for --trajectory
 origin: home                # trajectory coordinates relative to the take-off point
 rates:
   control_hz: 100.0         # outer loop (20-250 Hz)
-  position_hz: 50.0         # LOCAL_POSITION_NED asked of the autopilot
-  attitude_hz: 100.0        # ATTITUDE_QUATERNION asked of the autopilot
+  position_hz: 50.0         # LOCAL_POSITION_NED asked of the autopilot (loop.drive position:
+                            # asked at control_hz instead)
+  attitude_hz: 100.0        # ATTITUDE_QUATERNION asked of the autopilot (loop.drive attitude:
+                            # asked at control_hz instead)
+loop:
+  sync: telemetry           # telemetry: each tick driven by the driving message's arrival (the
+                            # timer is its fallback deadline); timer: a fixed-rate deadline
+  drive: position           # the driving stream, asked at control_hz: position | attitude
 limits:                     # hard limits on every setpoint, whatever the controller says
   tilt_max_deg: 35.0
   thrust_min_norm: 0.08

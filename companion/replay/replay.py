@@ -353,6 +353,10 @@ def build(rec: Recording, controller: str | None = None, config_file: str | None
                               file=file, force_observer_override=None if "force_observer" not in meta
                               else "off" if meta["force_observer"] is None else "on")
     cfg.origin = data["origin"]
+    # the loop's mode is the recording's, whatever --config says (a flight recorded before
+    # loop.sync existed ran on the timer)
+    flown_loop = meta["settings"].get("loop") or {"sync": "timer", "drive": "position"}
+    cfg.loop_sync, cfg.loop_drive = flown_loop["sync"], flown_loop["drive"]
     cfg.setpoints = meta.get("setpoints") or "attitude"
     cfg.attempt_marker = None
     trajectory = config.load_trajectory(meta["trajectory"])

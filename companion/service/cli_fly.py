@@ -31,7 +31,7 @@ import numpy as np
 from companion import config
 from companion.config import ConfigError
 from companion.service.clock import perf_s
-from companion.service.model import process_usage, usage_now
+from companion.service.model import GcPauses, process_usage, usage_now
 from companion.service.marker import ATTEMPT_MARKER_NAME, attempt_marker_path
 from companion.service.summary import flight_metrics, format_summary, nulls as _nulls
 
@@ -454,8 +454,14 @@ def _fly(cfg, setup, loop_ctl, att_loop, term_names, log, say, hook=None, stoppe
     # bounds how long the control loop can wait for it after a send released it (5 ms default)
     old_switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)
+    # a full collection of everything loaded so far (numpy, MAVSDK, pymavlink's dialect) took
+    # milliseconds on the loop's thread: frozen, the flight's collections scan only its own objects
+    gc_pauses = GcPauses().install(freeze=True)
     try:
-        return asyncio.run(main())
+        result = asyncio.run(main())
+        result.stats["gc"] = gc_pauses.as_dict()
+        return result
     finally:
+        gc_pauses.remove()
         sys.setswitchinterval(old_switch)
         restore_mavsdk_log()

@@ -68,6 +68,13 @@ class LoopClock:
     async def sleep(self, delay_s: float) -> None:
         await asyncio.sleep(delay_s)
 
+    @property
+    def last_wake_s(self) -> float:
+        """When the timer fd's last wake reached the loop (its reader ran), on this clock; nan
+        without a timer fd. For the loop's timing figures only (the wake path's share)."""
+        timer = getattr(self, "_timer", None)
+        return timer.woke_s if timer is not None else float("nan")
+
     async def sleep_until(self, deadline_s: float) -> None:
         """Sleep until ``now() >= deadline_s`` (see the module's docstring: a timer fd on a real
         Linux loop, else ``asyncio.sleep`` of the delay)."""
@@ -79,6 +86,23 @@ class LoopClock:
                 await asyncio.sleep(delay)
             return
         await timer.wait(loop, deadline_s)
+
+    async def wait_until(self, deadline_s: float, wake: "asyncio.Future") -> bool:
+        """Wait until ``wake`` is done or ``now() >= deadline_s``, whichever is first; True when
+        ``wake`` woke it. The telemetry-locked loop's wait: the driving message's handler sets
+        ``wake`` (no task or queue between), the deadline is its fallback (the same timer fd as
+        :meth:`sleep_until` on a real Linux loop, else a loop timer at the deadline)."""
+        loop = asyncio.get_running_loop()
+        if wake.done():
+            return True
+        timer = self._timer_for(loop)
+        if timer is None or timer.busy:
+            handle = loop.call_at(deadline_s, _settle, wake, False)
+            try:
+                return bool(await wake)
+            finally:
+                handle.cancel()
+        return await timer.wait(loop, deadline_s, wake)
 
     def _timer_for(self, loop):
         timer = getattr(self, "_timer", None)
@@ -125,6 +149,7 @@ class _DeadlineTimer:
         self.fd = fd
         self.loop_ref = loop
         self.busy = False
+        self.woke_s = float("nan")
         weakref.finalize(self, os.close, fd)
 
     def _arm(self, deadline_s: float) -> None:
@@ -138,23 +163,26 @@ class _DeadlineTimer:
                                       None) != 0:
             raise OSError(self._ctypes.get_errno(), "timerfd_settime failed")
 
-    async def wait(self, loop, deadline_s: float) -> None:
-        fut = loop.create_future()
+    async def wait(self, loop, deadline_s: float, fut=None) -> bool:
+        """Until the deadline, or until ``fut`` (made here when None) is done: True when ``fut``
+        was set by someone else, False when the deadline came (``fut`` is then set to False)."""
+        fut = loop.create_future() if fut is None else fut
 
         def readable():
+            self.woke_s = loop.time()        # when the timer's wake reached the loop (bench)
             try:
                 self._os.read(self.fd, 8)
             except BlockingIOError:          # woken spuriously: the deadline is not yet
                 return
             if not fut.done():
-                fut.set_result(None)
+                fut.set_result(False)
 
         self.busy = True
         try:
             self._arm(deadline_s)
             loop.add_reader(self.fd, readable)
             try:
-                await fut
+                return bool(await fut)
             finally:
                 loop.remove_reader(self.fd)
         finally:
@@ -162,6 +190,11 @@ class _DeadlineTimer:
 
     def close(self) -> None:
         pass                                  # the finalizer closes the fd
+
+
+def _settle(fut: "asyncio.Future", value) -> None:
+    if not fut.done():
+        fut.set_result(value)
 
 
 def stamper(clock: Clock) -> Callable[[], float]:

@@ -5,6 +5,7 @@ No equation of the paper. :func:`companion.service.settings.service_settings` bu
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import resource
 from array import array
@@ -56,6 +57,10 @@ class ServiceSettings:
     thrust_lag_s: float
     estimate_timeout_s: float
     duration_s: float | None = None  # cut the trajectory short (tests, --duration)
+    # loop.sync: "telemetry" (each tick driven by the driving message's arrival, the timer its
+    # fallback) | "timer" (a fixed-rate deadline); loop.drive: which stream drives it
+    loop_sync: str = "timer"
+    loop_drive: str = "position"     # "position" (LOCAL_POSITION_NED) | "attitude"
     origin: str = "home"             # trajectory relative to the take-off point, or "local"
     setpoints: str = "attitude"      # "attitude" (ours) | "position" (the autopilot's own loop)
     transition_min_s: float = 2.0    # shortest transition to the trajectory's start
@@ -136,6 +141,19 @@ class StepStats:
     # the loop's timing: how late each tick woke, and |period - step| between consecutive ticks
     late: Histogram = field(default_factory=Histogram)
     period_error: Histogram = field(default_factory=Histogram)
+    # |(t_k - t_k-1) - (trigger_k - trigger_k-1)|: the period jitter the loop adds to its triggers'
+    # (timer: the grid's deadlines, so the same as period_error; telemetry: the driving messages')
+    schedule_error: Histogram = field(default_factory=Histogram)
+    # where a tick's time goes, measured on the loop (bench fly's components): a timer tick's
+    # deadline to its timer fd's reader running (kernel wake, the GIL, the loop's other work) and
+    # on to the tick; a driving message's arrival (MAVSDK's thread) to its handler on the loop
+    # (the thread hop, the queue, the JSON) and on to the tick
+    deadline_to_wake: Histogram = field(default_factory=Histogram)
+    wake_to_tick: Histogram = field(default_factory=Histogram)
+    arrival_to_handler: Histogram = field(default_factory=Histogram)
+    handler_to_tick: Histogram = field(default_factory=Histogram)
+    driven_ticks: int = 0             # loop.sync telemetry: ticks a driving message woke
+    fallback_ticks: int = 0           # ... and ticks its fallback deadline woke
     # telemetry to setpoint: from a message's arrival (the link's stamp) to the first setpoint
     # computed from it handed to the link; messages replaced before any step read them
     position_to_setpoint: Histogram = field(default_factory=Histogram)
@@ -155,6 +173,12 @@ class StepStats:
                 "sends": self.sends, "send_failures": self.send_failures,
                 "late_ms": self.late.summary_ms(),
                 "period_jitter_ms": self.period_error.summary_ms(),
+                "schedule_jitter_ms": self.schedule_error.summary_ms(),
+                "driven_ticks": self.driven_ticks, "fallback_ticks": self.fallback_ticks,
+                "components_ms": {"deadline_to_wake": self.deadline_to_wake.summary_ms(),
+                                  "wake_to_tick": self.wake_to_tick.summary_ms(),
+                                  "arrival_to_handler": self.arrival_to_handler.summary_ms(),
+                                  "handler_to_tick": self.handler_to_tick.summary_ms()},
                 "telemetry_to_setpoint_ms": {
                     "all": self.position_to_setpoint.merged(self.attitude_to_setpoint).summary_ms(),
                     "position": self.position_to_setpoint.summary_ms(),
@@ -177,6 +201,45 @@ class FlightResult:
 
 class RefusedArmed(LinkError):
     """The vehicle was armed before the service started: it does not take control."""
+
+
+class GcPauses:
+    """The garbage collector's pauses in this process (``gc.callbacks``): how many per generation
+    and how long (a Histogram), for the flight's summary. ``freeze`` first moves every object
+    alive now (modules, configs, MAVSDK, numpy) into the permanent generation, so that a full
+    collection during the flight scans only what the flight made."""
+
+    def __init__(self):
+        self.pauses = Histogram()
+        self.by_generation = [0, 0, 0]
+        self._t0 = math.nan
+        self.frozen = 0
+
+    def _callback(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t0 = perf_s()
+        elif math.isfinite(self._t0):
+            self.pauses.add(perf_s() - self._t0)
+            self.by_generation[min(int(info.get("generation", 0)), 2)] += 1
+            self._t0 = math.nan
+
+    def install(self, freeze: bool = True) -> "GcPauses":
+        import gc
+        if freeze:
+            gc.collect()
+            gc.freeze()
+            self.frozen = gc.get_freeze_count()
+        gc.callbacks.append(self._callback)
+        return self
+
+    def remove(self) -> None:
+        import gc
+        with contextlib.suppress(ValueError):
+            gc.callbacks.remove(self._callback)
+
+    def as_dict(self) -> dict:
+        return {"pauses_ms": self.pauses.summary_ms(), "by_generation": list(self.by_generation),
+                "frozen_objects": self.frozen}
 
 
 def usage_now():

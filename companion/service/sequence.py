@@ -173,14 +173,21 @@ class Sequencer:
         self.event("connected", url=cfg.connect_url, autopilot=link.autopilot)
         self.say(f"autopilot found ({link.autopilot})")
         tm = self.telemetry
+        locked = cfg.loop_sync == "telemetry"
+        position, attitude = tm.on_position, tm.on_attitude
+        position_hz, attitude_hz = cfg.position_rate_hz, cfg.attitude_rate_hz
+        if locked and cfg.loop_drive == "attitude":     # the driving stream, at the control rate
+            attitude, attitude_hz = self._driving(attitude), cfg.control_rate_hz
+        elif locked:
+            position, position_hz = self._driving(position), cfg.control_rate_hz
         for name, handler in (("HEARTBEAT", self._on_heartbeat),
-                              ("LOCAL_POSITION_NED", tm.on_position),
-                              ("ATTITUDE_QUATERNION", tm.on_attitude),
+                              ("LOCAL_POSITION_NED", position),
+                              ("ATTITUDE_QUATERNION", attitude),
                               ("EXTENDED_SYS_STATE", tm.on_extended_state),
                               ("STATUSTEXT", self._on_statustext)):
             self._tasks.append(asyncio.create_task(self._pump(name, handler), name=f"stream-{name}"))
-        for msg_id, rate in ((MSG_LOCAL_POSITION_NED, cfg.position_rate_hz),
-                             (MSG_ATTITUDE_QUATERNION, cfg.attitude_rate_hz)):
+        for msg_id, rate in ((MSG_LOCAL_POSITION_NED, position_hz),
+                             (MSG_ATTITUDE_QUATERNION, attitude_hz)):
             try:
                 res = await link.set_message_rate(msg_id, rate)
                 self.event("command", command="SET_MESSAGE_INTERVAL", message_id=msg_id,

@@ -6,11 +6,25 @@ The control law is the paper's (Fig. 2's outer loop with the eq. 18 FOPID-S-plan
 - one long-lived task per telemetry stream (LOCAL_POSITION_NED, ATTITUDE_QUATERNION, HEARTBEAT,
   EXTENDED_SYS_STATE, STATUSTEXT) writes a latest-value snapshot (:mod:`.telemetry`) stamped with
   its arrival time;
-- the control loop runs from connection to the end on its own fixed-rate deadline on the
-  injected clock (:mod:`.clock`): step ``k`` is due at ``t0 + k * step_s``; a late step is logged
-  (overrun and jitter are measured), missed steps are skipped, and the controller is always
-  updated with ``dt_s = step_s`` so the fractional operators stay on their fixed grid; trajectory
-  time is the grid time;
+- the control loop runs from connection to the end, one tick per slot of its grid, on the
+  injected clock (:mod:`.clock`), in one of two modes (``loop.sync``):
+
+  - ``telemetry`` (the default): each tick is driven by the arrival of the driving message
+    (``loop.drive``: LOCAL_POSITION_NED or ATTITUDE_QUATERNION, asked of the autopilot at the
+    control rate): the stream's handler wakes the loop, which computes and sends at once, so a
+    message waits for no timer. The grid locks to the telemetry's phase: slot ``k + 1`` is due one
+    step after the message that drove slot ``k``. Bounds on both sides: a driving message earlier
+    than ``EARLY`` of a step before its slot waits for the slot to open (at most one setpoint per
+    slot, slots at least ``1 - EARLY`` steps apart: no flood however fast or bursty the stream);
+    none by ``LATE`` of a step after the slot's due time and the tick runs on the timer (the
+    fallback deadline), the grid keeping its own phase: a stalled stream still gives one tick per
+    step, whose stale-telemetry check trips the failsafe and stops the stream;
+  - ``timer``: step ``k`` is due at ``t0 + k * step_s`` on a timer.
+
+  In both, a tick more than a step late skips the whole slots it missed (counted), the
+  controller is always updated with ``dt_s = step_s`` so the fractional operators stay on their
+  fixed grid, and trajectory time is the grid time. Overruns, lateness against the tick's own
+  trigger and the period spread are measured;
 - each step takes the state's reference (:mod:`.reference`), runs the control step
   (:mod:`.step`: position loop, hover-thrust scaling, optional attitude loop, the hard gates) and
   sends the setpoint at once through the link's synchronous send (never behind a pending command);
@@ -112,6 +126,9 @@ class FlightService(Sequencer, FailsafeActions):
         self._track_rows = 0
         self._seen_position = self._seen_attitude = None  # telemetry counts the last send saw
         self._tick_s = math.nan              # clock.now() when the present tick woke
+        self._wake: asyncio.Future | None = None  # set by the driving message (loop.sync telemetry)
+        self._slot_due = math.nan            # the telemetry-locked grid's next due time
+        self._drive_handled_s = math.nan     # when the newest driving message's handler ran
         self._tasks: list[asyncio.Task] = []
         self._waiters: list[tuple[Callable[[], bool], asyncio.Future]] = []
 
@@ -199,6 +216,18 @@ class FlightService(Sequencer, FailsafeActions):
                     handler(rx_s, fields)
                 except Exception as exc:      # a malformed message must not kill the stream
                     self.event("warning", what=f"{name} handler", error=repr(exc))
+
+    def _driving(self, handler: Callable[[float, dict], None]) -> Callable[[float, dict], None]:
+        """``handler``, then wake the telemetry-locked loop waiting for this message (if any)."""
+        def on_message(rx_s: float, f: dict) -> None:
+            self._drive_handled_s = self.clock.now()
+            try:
+                handler(rx_s, f)
+            finally:
+                wake = self._wake
+                if wake is not None and not wake.done():
+                    wake.set_result(True)
+        return on_message
 
     def _on_heartbeat(self, rx_s: float, f: dict) -> None:
         mode = decode_heartbeat(f.get("autopilot", 0), f.get("base_mode", 0), f.get("custom_mode", 0))
@@ -364,7 +393,116 @@ class FlightService(Sequencer, FailsafeActions):
                                   compute, latency))
 
     # ------------------------------------------------------------------ the loop
+    #: loop.sync telemetry: a driving message more than this share of a step before its slot's
+    #: due time waits for the slot to open; none this share after it, and the tick runs on the timer
+    EARLY = 0.25
+    LATE = 0.5
+
+    def _driving_sample(self) -> tuple[int, float | None]:
+        """(how many driving messages have come, the newest one's arrival)."""
+        s = self.snap
+        if self.cfg.loop_drive == "attitude":
+            return s.attitude_count, s.attitude_rx_s
+        return s.position_count, s.position_rx_s
+
+    def _account(self, k: int, now: float, late: float, prev: tuple) -> None:
+        """The statistics of tick ``k`` at ``now``, ``late`` after its trigger (what it answered:
+        its deadline, or the driving message's arrival); ``prev``: the previous tick's
+        ``(k, now, trigger)``."""
+        st = self.stats
+        st.steps += 1
+        st.late_sum_s += late
+        st.late_max_s = max(st.late_max_s, late)
+        st.late.add(late)
+        prev_k, prev_now, prev_trigger = prev
+        if k == prev_k + 1:               # the period since the last tick (none across a skip)
+            st.period_error.add(abs(now - prev_now - self.cfg.step_s))
+            # what the loop added to its trigger's period: the schedule's own jitter
+            st.schedule_error.add(abs((now - prev_now) - (now - late - prev_trigger)))
+
+    def _skip_missed(self, now: float, late: float) -> int:
+        """``late`` more than a step: the slots missed are skipped (the grid and the trajectory
+        keep real time), counted and, once a second at most, logged. Returns the slots skipped."""
+        step = self.cfg.step_s
+        if late <= step:
+            return 0
+        skipped = int(late // step)
+        self.stats.missed += skipped
+        self.stats.overruns += 1
+        if now - self._last_overrun_log > 1.0:
+            self.event("overrun", late_ms=round(1e3 * late, 2), skipped=skipped,
+                       phase=self.phase.name)
+            self._last_overrun_log = now
+        return skipped
+
     async def _control_loop(self) -> None:
+        if self.cfg.loop_sync == "telemetry":
+            await self._telemetry_loop()
+        else:
+            await self._timer_loop()
+
+    async def _telemetry_loop(self) -> None:
+        """loop.sync telemetry (see the module's docstring): one tick per driving message."""
+        clock, step = self.clock, self.cfg.step_s
+        loop = asyncio.get_running_loop()
+        now = clock.now()
+        if self._grid_t0 is None:
+            self._grid_t0 = now
+            k, due = 0, now
+        else:                                  # a restarted loop continues the same grid
+            k, due = self._grid_k + 1, max(now, self._slot_due) if math.isfinite(self._slot_due) else now
+        seen, _ = self._driving_sample()
+        prev = (-2, math.nan, math.nan)
+        sleep = getattr(clock, "sleep_until", None)
+        wait_until = getattr(clock, "wait_until", None)
+        while True:                            # until run() cancels it
+            opens, deadline = due - self.EARLY * step, due + self.LATE * step
+            if clock.now() < opens:            # the rate bound: never before the slot opens
+                if sleep is not None:
+                    await sleep(opens)
+                else:
+                    await clock.sleep(opens - clock.now())
+            count, rx = self._driving_sample()
+            waited = count == seen
+            while count == seen and clock.now() < deadline:
+                self._wake = wake = loop.create_future()
+                try:
+                    if wait_until is not None:
+                        await wait_until(deadline, wake)
+                    else:
+                        await asyncio.wait_for(asyncio.shield(wake), deadline - clock.now())
+                except asyncio.TimeoutError:
+                    pass
+                finally:
+                    self._wake = None
+                count, rx = self._driving_sample()
+            now = clock.now()
+            if count != seen and rx is not None:
+                trigger = max(rx, opens)       # the message, or the slot's opening if it came early
+                anchor = trigger               # the grid follows the telemetry's phase
+                st = self.stats
+                st.driven_ticks += 1
+                if waited:                     # the message woke the loop: where its time went
+                    st.arrival_to_handler.add(self._drive_handled_s - rx)
+                    st.handler_to_tick.add(now - self._drive_handled_s)
+            else:
+                anchor, trigger = due, deadline  # the fallback: the grid keeps its own phase
+                self.stats.fallback_ticks += 1
+            seen = count
+            late = now - trigger
+            skipped = self._skip_missed(now, now - due)
+            if skipped:
+                k += skipped
+                anchor += skipped * step
+            self._grid_k = k
+            self._account(k, now, late, prev)
+            prev = (k, now, trigger)
+            self._slot_due = due = anchor + step
+            self._step(now, late)
+            k += 1
+
+    async def _timer_loop(self) -> None:
+        """loop.sync timer: step ``k`` at ``t0 + k * step_s`` on the clock's deadline sleep."""
         clock = self.clock
         step = self.cfg.step_s
         if self._grid_t0 is None:
@@ -375,7 +513,7 @@ class FlightService(Sequencer, FailsafeActions):
             # phase timing stay right: the first step is the next one due
             k = max(self._grid_k + 1, int(math.ceil((clock.now() - self._grid_t0) / step)))
         t0 = self._grid_t0
-        prev_k, prev_now = -2, math.nan
+        prev = (-2, math.nan, math.nan)
         # a clock that can wake on a deadline (LoopClock: a timer fd, not asyncio's millisecond
         # rounding) sleeps to it; another sleeps the delay
         sleep_until = getattr(clock, "sleep_until", None)
@@ -389,26 +527,18 @@ class FlightService(Sequencer, FailsafeActions):
                     await clock.sleep(delay)
             now = clock.now()
             late = now - due
-            if late > step:                   # missed whole steps: skip them, keep the grid
-                skipped = int(late // step)
+            woke = getattr(clock, "last_wake_s", math.nan) if delay > 0 else math.nan
+            if woke >= due:                   # the timer fd woke it: where the wake's time went
+                self.stats.deadline_to_wake.add(woke - due)
+                self.stats.wake_to_tick.add(now - woke)
+            skipped = self._skip_missed(now, late)
+            if skipped:                       # missed whole steps: skip them, keep the grid
                 k += skipped
-                self.stats.missed += skipped
-                self.stats.overruns += 1
-                if now - self._last_overrun_log > 1.0:
-                    self.event("overrun", late_ms=round(1e3 * late, 2), skipped=skipped,
-                               phase=self.phase.name)
-                    self._last_overrun_log = now
                 due = t0 + k * step
                 late = now - due
             self._grid_k = k
-            st = self.stats
-            st.steps += 1
-            st.late_sum_s += late
-            st.late_max_s = max(st.late_max_s, late)
-            st.late.add(late)
-            if k == prev_k + 1:               # the period since the last tick (none across a skip)
-                st.period_error.add(abs(now - prev_now - step))
-            prev_k, prev_now = k, now
+            self._account(k, now, late, prev)
+            prev = (k, now, due)
             self._step(now, late)
             k += 1
 

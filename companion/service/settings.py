@@ -74,6 +74,17 @@ SCHEMA: dict = {
         "attitude_hz": Field(float, min=10.0, max=500.0, default=100.0,
                              doc="ATTITUDE_QUATERNION rate asked of the autopilot"),
     },
+    "loop": {
+        "sync": Field(str, choices=("telemetry", "timer"), default="telemetry",
+                      doc="telemetry: each control tick is driven by the arrival of the driving "
+                          "message (computed and sent at once; the timer is its fallback deadline, "
+                          "so a stalled stream still trips the stale-telemetry failsafe); timer: "
+                          "a fixed-rate deadline, the newest telemetry read at each tick"),
+        "drive": Field(str, choices=("position", "attitude"), default="position",
+                       doc="sync telemetry: the stream that drives the loop, asked of the "
+                           "autopilot at rates.control_hz (position: LOCAL_POSITION_NED, the "
+                           "outer loop's feedback; attitude: ATTITUDE_QUATERNION)"),
+    },
     "limits": {
         "tilt_max_deg": Field(float, min=5.0, max=60.0, default=35.0,
                               doc="hard tilt limit of every setpoint"),
@@ -216,6 +227,10 @@ def service_settings(data: dict, *, connect_url: str, duration_s: float | None =
         estimate_timeout_s=fl["estimate_timeout_s"],
         duration_s=duration_s,
         force_observer=force_observer(data, force_observer_override),
+        # a settings mapping without the section (a flight recorded before it existed) ran on the
+        # timer
+        loop_sync=data["loop"]["sync"] if "loop" in data else "timer",
+        loop_drive=data["loop"]["drive"] if "loop" in data else "position",
     )
 
 
