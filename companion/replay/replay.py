@@ -90,7 +90,8 @@ class ReplayTimeLoop(VirtualTimeLoop):
                 i = int(np.searchsorted(self._sorted_k, k))
                 tau = self._rows[int(self._sorted_k[i])]
             self.retimed_steps += 1
-            return max(when, self.v0 + tau)
+            # (a telemetry-locked flight's tick can have run before its grid time: late_s < 0)
+            return max(self.time(), self.v0 + tau)
         if "prestream" in self._anchors and abs(rel - self._anchors["prestream"]) < _ANCHOR_WINDOW_S:
             task = asyncio.current_task(self)
             name = task.get_name() if task is not None else ""
@@ -353,10 +354,10 @@ def build(rec: Recording, controller: str | None = None, config_file: str | None
                               file=file, force_observer_override=None if "force_observer" not in meta
                               else "off" if meta["force_observer"] is None else "on")
     cfg.origin = data["origin"]
-    # the loop's mode is the recording's, whatever --config says (a flight recorded before
-    # loop.sync existed ran on the timer)
-    flown_loop = meta["settings"].get("loop") or {"sync": "timer", "drive": "position"}
-    cfg.loop_sync, cfg.loop_drive = flown_loop["sync"], flown_loop["drive"]
+    # the steps run at their recorded times (ReplayTimeLoop), whichever loop mode made them (a
+    # telemetry-locked flight's ticks, t_loop_s + late_s, are played on the timer's grid), and
+    # whatever --config says
+    cfg.loop_sync = "timer"
     cfg.setpoints = meta.get("setpoints") or "attitude"
     cfg.attempt_marker = None
     trajectory = config.load_trajectory(meta["trajectory"])

@@ -12,13 +12,15 @@ The control law is the paper's (Fig. 2's outer loop with the eq. 18 FOPID-S-plan
   - ``telemetry`` (the default): each tick is driven by the arrival of the driving message
     (``loop.drive``: LOCAL_POSITION_NED or ATTITUDE_QUATERNION, asked of the autopilot at the
     control rate): the stream's handler wakes the loop, which computes and sends at once, so a
-    message waits for no timer. The grid locks to the telemetry's phase: slot ``k + 1`` is due one
-    step after the message that drove slot ``k``. Bounds on both sides: a driving message earlier
-    than ``EARLY`` of a step before its slot waits for the slot to open (at most one setpoint per
-    slot, slots at least ``1 - EARLY`` steps apart: no flood however fast or bursty the stream);
-    none by ``LATE`` of a step after the slot's due time and the tick runs on the timer (the
-    fallback deadline), the grid keeping its own phase: a stalled stream still gives one tick per
-    step, whose stale-telemetry check trips the failsafe and stops the stream;
+    message waits for no timer. Slot ``k`` of the grid is the window ``t0 + k step + phase +-
+    step / 2``; it ticks on the first driving message that arrives in it (at most one setpoint per
+    slot, however fast or bursty the stream; one stamped a quarter of a step or more before the
+    window opened does not tick it), or, with none, at the window's end on the timer (the fallback deadline: a stalled stream still gets one tick per
+    step, whose stale-telemetry check trips the failsafe and stops the stream). The phase follows
+    the stream's (a tenth of each message's offset from its slot's middle, at most 2 % of a step
+    per tick; at once on the first message after a silence) within a quarter of a step, so that
+    the messages sit inside their windows while the grid, and the trajectory's time, keep the
+    clock's rate;
   - ``timer``: step ``k`` is due at ``t0 + k * step_s`` on a timer.
 
   In both, a tick more than a step late skips the whole slots it missed (counted), the
@@ -127,7 +129,7 @@ class FlightService(Sequencer, FailsafeActions):
         self._seen_position = self._seen_attitude = None  # telemetry counts the last send saw
         self._tick_s = math.nan              # clock.now() when the present tick woke
         self._wake: asyncio.Future | None = None  # set by the driving message (loop.sync telemetry)
-        self._slot_due = math.nan            # the telemetry-locked grid's next due time
+        self._slot_phase = 0.0               # the telemetry-locked grid's phase (s)
         self._drive_handled_s = math.nan     # when the newest driving message's handler ran
         self._tasks: list[asyncio.Task] = []
         self._waiters: list[tuple[Callable[[], bool], asyncio.Future]] = []
@@ -393,10 +395,14 @@ class FlightService(Sequencer, FailsafeActions):
                                   compute, latency))
 
     # ------------------------------------------------------------------ the loop
-    #: loop.sync telemetry: a driving message more than this share of a step before its slot's
-    #: due time waits for the slot to open; none this share after it, and the tick runs on the timer
-    EARLY = 0.25
-    LATE = 0.5
+    #: loop.sync telemetry: slot ``k`` is the window ``t0 + k step + phase +- HALF_WINDOW step``;
+    #: the phase follows the driving messages' (PHASE_GAIN of each one's offset from its slot's
+    #: middle, at most PHASE_SLEW of a step per tick), within +-PHASE_RANGE of a step
+    HALF_WINDOW = 0.5
+    EARLY_MARGIN = 0.25
+    PHASE_RANGE = 0.25
+    PHASE_GAIN = 0.1
+    PHASE_SLEW = 0.02
 
     def _driving_sample(self) -> tuple[int, float | None]:
         """(how many driving messages have come, the newest one's arrival)."""
@@ -442,76 +448,97 @@ class FlightService(Sequencer, FailsafeActions):
             await self._timer_loop()
 
     async def _telemetry_loop(self) -> None:
-        """loop.sync telemetry (see the module's docstring): one tick per driving message."""
+        """loop.sync telemetry (see the module's docstring): each slot ticks on the first driving
+        message that arrives in its window, or at the window's end without one (the fallback
+        deadline)."""
         clock, step = self.clock, self.cfg.step_s
         loop = asyncio.get_running_loop()
-        now = clock.now()
-        if self._grid_t0 is None:
-            self._grid_t0 = now
-            k, due = 0, now
-        else:                                  # a restarted loop continues the same grid
-            k, due = self._grid_k + 1, max(now, self._slot_due) if math.isfinite(self._slot_due) else now
+        k = self._first_slot()
+        t0 = self._grid_t0
         seen, _ = self._driving_sample()
         prev = (-2, math.nan, math.nan)
+        locked = False                         # the last tick was a driven one
+        half, span = self.HALF_WINDOW * step, self.PHASE_RANGE * step
+        slew = self.PHASE_SLEW * step
         sleep = getattr(clock, "sleep_until", None)
         wait_until = getattr(clock, "wait_until", None)
         while True:                            # until run() cancels it
-            opens, deadline = due - self.EARLY * step, due + self.LATE * step
-            if clock.now() < opens:            # the rate bound: never before the slot opens
+            grid = t0 + k * step
+            due = grid + self._slot_phase
+            opens, closes = due - half, due + half
+            if clock.now() < opens:            # at most one tick per slot: not before it opens
                 if sleep is not None:
                     await sleep(opens)
                 else:
                     await clock.sleep(opens - clock.now())
             count, rx = self._driving_sample()
-            waited = count == seen
-            while count == seen and clock.now() < deadline:
+            # a message that came well before the window opened does not tick it (a second
+            # message in the last window, or a burst): waiting for the window's own keeps the
+            # phase, and the fallback tick at the window's end uses it if none comes. One stamped
+            # just before (EARLY_MARGIN: the stamp is taken on MAVSDK's thread, the loop may see
+            # it later) ticks the window at once
+            early = opens - self.EARLY_MARGIN * step
+            fresh = count != seen and rx is not None and rx >= early
+            waited = not fresh
+            while not fresh and clock.now() < closes:
                 self._wake = wake = loop.create_future()
                 try:
                     if wait_until is not None:
-                        await wait_until(deadline, wake)
+                        await wait_until(closes, wake)
                     else:
-                        await asyncio.wait_for(asyncio.shield(wake), deadline - clock.now())
+                        await asyncio.wait_for(asyncio.shield(wake), closes - clock.now())
                 except asyncio.TimeoutError:
                     pass
                 finally:
                     self._wake = None
                 count, rx = self._driving_sample()
+                fresh = count != seen and rx is not None and rx >= early
             now = clock.now()
-            if count != seen and rx is not None:
-                trigger = max(rx, opens)       # the message, or the slot's opening if it came early
-                anchor = trigger               # the grid follows the telemetry's phase
-                st = self.stats
+            st = self.stats
+            if fresh:
+                trigger = max(rx, opens)
                 st.driven_ticks += 1
+                # the grid's phase follows the stream's; the first after a silence: at once
+                phase = self._slot_phase + max(-slew, min(slew, self.PHASE_GAIN * (rx - due))) \
+                    if locked else rx - grid
+                self._slot_phase = max(-span, min(span, phase))
                 if waited:                     # the message woke the loop: where its time went
                     st.arrival_to_handler.add(self._drive_handled_s - rx)
                     st.handler_to_tick.add(now - self._drive_handled_s)
+                locked = True
             else:
-                anchor, trigger = due, deadline  # the fallback: the grid keeps its own phase
-                self.stats.fallback_ticks += 1
+                trigger = closes               # the fallback: the grid keeps its phase
+                st.fallback_ticks += 1
+                locked = False
             seen = count
-            late = now - trigger
-            skipped = self._skip_missed(now, now - due)
+            # against the unshifted grid, as in the timer mode (|phase| + the half window stay
+            # within a step): a tick more than a step late was held up, and skips the slots it
+            # missed; t_loop_s + late_s in the flight log is when the tick ran (replay plays it)
+            late = now - grid
+            skipped = self._skip_missed(now, late)
             if skipped:
                 k += skipped
-                anchor += skipped * step
+                late = now - (t0 + k * step)
             self._grid_k = k
-            self._account(k, now, late, prev)
+            self._account(k, now, now - trigger, prev)
             prev = (k, now, trigger)
-            self._slot_due = due = anchor + step
             self._step(now, late)
             k += 1
+
+    def _first_slot(self) -> int:
+        """The loop's first grid step: 0 at the first start; a restarted loop (control-loop-2)
+        continues the same grid, so that t_loop_s and the phase timing stay right."""
+        now = self.clock.now()
+        if self._grid_t0 is None:
+            self._grid_t0 = now
+            return 0
+        return max(self._grid_k + 1, int(math.ceil((now - self._grid_t0) / self.cfg.step_s)))
 
     async def _timer_loop(self) -> None:
         """loop.sync timer: step ``k`` at ``t0 + k * step_s`` on the clock's deadline sleep."""
         clock = self.clock
         step = self.cfg.step_s
-        if self._grid_t0 is None:
-            self._grid_t0 = clock.now()
-            k = 0
-        else:
-            # a restarted loop (control-loop-2) continues the same grid, so that t_loop_s and the
-            # phase timing stay right: the first step is the next one due
-            k = max(self._grid_k + 1, int(math.ceil((clock.now() - self._grid_t0) / step)))
+        k = self._first_slot()
         t0 = self._grid_t0
         prev = (-2, math.nan, math.nan)
         # a clock that can wake on a deadline (LoopClock: a timer fd, not asyncio's millisecond
