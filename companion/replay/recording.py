@@ -347,7 +347,29 @@ def _anchors(tl: Timeline, rec: Recording) -> dict[str, float]:
         t = 0.5 * (lo + hi) if hi > lo else lo
     out["prestream"] = float(t)
     _transition_anchor(tl, rec, out)
+    _home_anchor(tl, out)
     return out
+
+
+def _home_anchor(tl: Timeline, out: dict) -> None:
+    """- ``home``: when the answer to the hover-thrust parameter came (the service takes the
+      newest position as home at once after it): after the position sample the ``home`` event
+      logged and before the next one (the event's mapped time alone is not exact enough for a
+      stream at 100 Hz)."""
+    ev = next(((t, e) for t, e in tl.events if e.get("event") == "home"), None)
+    if ev is None or not isinstance(ev[1].get("p"), list):
+        return
+    home = _key(ev[1]["p"])
+    pos = tl.streams.get("LOCAL_POSITION_NED", [])
+    cands = [i for i, t in enumerate(pos)
+             if _key((t.msg.fields["x"], t.msg.fields["y"], t.msg.fields["z"])) == home]
+    if not cands:
+        return
+    i = min(cands, key=lambda i: abs(pos[i].at - ev[0]))
+    lo = pos[i].at + 1e-7
+    hi = pos[i + 1].at - 1e-7 if i + 1 < len(pos) else math.inf
+    t = ev[0] - 1e-6
+    out["home"] = float(min(max(t, lo), hi) if hi > lo else lo)
 
 
 def _transition_anchor(tl: Timeline, rec: Recording, out: dict) -> None:

@@ -46,6 +46,7 @@ MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_DO_REPOSITION = 192
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_RESULT_IN_PROGRESS = 5
+HOVER_PARAMS = ("MPC_THR_HOVER", "MOT_THST_HOVER")   # read just before home is taken
 _GRID_EPS_S = 1e-7
 _ANCHOR_WINDOW_S = 0.15
 _EARLY_S = 1e-6        # an answer comes this much before the event the service logged after it
@@ -294,7 +295,10 @@ class ReplayLink:
             await self._until(self._v(now + timeout_s))
             raise LinkError(f"parameter {name}: not in the recording")
         tau, e = hit
-        await self._until(self._v(max(tau - _EARLY_S, now)))
+        when = tau - _EARLY_S
+        if e.get("event") == "param" and name in HOVER_PARAMS and "home" in self.tl.anchors:
+            when = self.tl.anchors.pop("home")       # home is the position of that moment
+        await self._until(self._v(max(when, now)))
         if e.get("event") == "warning":
             raise LinkError(str(e.get("error", f"parameter {name}: not read")))
         return e.get("value")

@@ -82,12 +82,25 @@ class Sequencer:
 
     # ------------------------------------------------------------------ waiting
     async def _wait_for(self, what: str, cond: Callable[[], bool], timeout_s: float,
-                        poll_s: float = 0.05) -> None:
+                        poll_s: float = 0.05, on_telemetry: bool = False) -> None:
+        """Until ``cond()``, checked every ``poll_s`` (``on_telemetry``: and after each telemetry
+        message, so that the wait ends at the message that made it true: the same one in a
+        replay of the flight); LinkError after ``timeout_s``."""
         end = self.clock.now() + timeout_s
         while not cond():
             if self.clock.now() > end:
                 raise LinkError(f"timed out after {timeout_s:.0f} s waiting for {what}")
-            await self.clock.sleep(poll_s)
+            if not on_telemetry:
+                await self.clock.sleep(poll_s)
+                continue
+            fut = asyncio.get_running_loop().create_future()
+            self._telemetry_waiters.append(fut)
+            try:
+                await asyncio.wait_for(fut, poll_s)
+            except asyncio.TimeoutError:
+                pass
+            finally:
+                self._telemetry_waiters.remove(fut)
 
     def _check_abort(self) -> None:
         if self.verdict is not None:
@@ -251,7 +264,7 @@ class Sequencer:
         # new subscriber the heartbeat they hold, so this costs no time after connect)
         await self._wait_for("a position estimate and a heartbeat", lambda: self.telemetry.estimate_ok(
             self.clock.now(), cfg.failsafe.position_max_age_s) and self.snap.mode is not None,
-                             cfg.estimate_timeout_s)
+                             cfg.estimate_timeout_s, on_telemetry=True)
         if self.link.autopilot == "ardupilot":
             await self._check_ardupilot()
         hover0 = await self._read_hover_thrust()

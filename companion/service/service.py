@@ -14,7 +14,7 @@ The control law is the paper's (Fig. 2's outer loop with the eq. 18 FOPID-S-plan
     control rate): the stream's handler wakes the loop, which computes and sends at once, so a
     message waits for no timer. Slot ``k`` of the grid is the window ``t0 + k step + phase +-
     step / 2``; it ticks on the first driving message that arrives in it (at most one setpoint per
-    slot, however fast or bursty the stream; one stamped a quarter of a step or more before the
+    slot, however fast or bursty the stream; one stamped a tenth of a step or more before the
     window opened does not tick it), or, with none, at the window's end on the timer (the fallback deadline: a stalled stream still gets one tick per
     step, whose stale-telemetry check trips the failsafe and stops the stream). The phase follows
     the stream's (a tenth of each message's offset from its slot's middle, at most 2 % of a step
@@ -133,6 +133,7 @@ class FlightService(Sequencer, FailsafeActions):
         self._drive_handled_s = math.nan     # when the newest driving message's handler ran
         self._tasks: list[asyncio.Task] = []
         self._waiters: list[tuple[Callable[[], bool], asyncio.Future]] = []
+        self._telemetry_waiters: list[asyncio.Future] = []
 
     # ------------------------------------------------------------------ what the state says
     @property
@@ -218,6 +219,10 @@ class FlightService(Sequencer, FailsafeActions):
                     handler(rx_s, fields)
                 except Exception as exc:      # a malformed message must not kill the stream
                     self.event("warning", what=f"{name} handler", error=repr(exc))
+                if self._telemetry_waiters:   # a wait on what the telemetry says (_wait_for)
+                    for fut in self._telemetry_waiters:
+                        if not fut.done():
+                            fut.set_result(None)
 
     def _driving(self, handler: Callable[[float, dict], None]) -> Callable[[float, dict], None]:
         """``handler``, then wake the telemetry-locked loop waiting for this message (if any)."""
@@ -399,7 +404,7 @@ class FlightService(Sequencer, FailsafeActions):
     #: the phase follows the driving messages' (PHASE_GAIN of each one's offset from its slot's
     #: middle, at most PHASE_SLEW of a step per tick), within +-PHASE_RANGE of a step
     HALF_WINDOW = 0.5
-    EARLY_MARGIN = 0.25
+    EARLY_MARGIN = 0.1
     PHASE_RANGE = 0.25
     PHASE_GAIN = 0.1
     PHASE_SLEW = 0.02
