@@ -480,9 +480,12 @@ def bench_summary(quick: bool = False, controller: str | None = None) -> dict:
     ``control_step_us``: the whole flight control step (:func:`flight_step_callable`) for the
     flight's default controller, ``position_step_us`` its ``PositionLoop.update`` alone;
     ``sim_x_realtime``: the paper scenario; ``plant_x_realtime``: the plant in lockstep; from
-    ``bench fly``'s timing flights (``companion fly`` as its own process at 100 and 250 Hz):
-    ``loop_jitter_ms.p99_100hz`` / ``.p99_250hz`` (period jitter), ``latency_ms`` (telemetry to
-    setpoint, at 100 Hz), ``rss_mb`` (its peak resident memory) and ``cpu_share``, and
+    ``bench fly``'s timing flights (``companion fly`` as its own process at 100 and 250 Hz, in each
+    loop mode): ``loop_jitter_ms.p99_100hz`` / ``.p99_250hz`` (the default mode's schedule
+    jitter; ``period_p99_*`` its period spread, ``timer_p99_*`` the timer mode's period jitter),
+    ``latency_ms`` (the driving message's arrival to its setpoint at 100 Hz; ``all``: every
+    message, ``timer``: the timer mode's), ``rss_mb`` (its peak resident memory) and
+    ``cpu_share``, and
     ``send_latency_ms`` from its loaded flight; ``--quick`` leaves the flights out (under a minute).
     """
     why = dict(NOT_MEASURED)
@@ -498,7 +501,7 @@ def bench_summary(quick: bool = False, controller: str | None = None) -> dict:
     except (RuntimeError, OSError, subprocess.SubprocessError) as e:
         plant_x = None
         why["plant_x_realtime"] = f"the plant's bench failed: {e}"
-    jitter = {"p99_100hz": None, "p99_250hz": None}
+    jitter: dict = {"p99_100hz": None, "p99_250hz": None}
     latency = {"p50": None, "p99": None, "max": None}
     rss = send = cpu = fly_calls = None
     if quick:
@@ -516,15 +519,24 @@ def bench_summary(quick: bool = False, controller: str | None = None) -> dict:
             if send["median"] is None:
                 send = None
                 why["send_latency_ms"] = f"bench fly's loaded flight: {fly.get('tracking_failed')}"
-            by_rate = {t["rate_hz"]: t for t in fly.get("timing") or [] if "error" not in t}
-            for rate, key in ((100.0, "p99_100hz"), (250.0, "p99_250hz")):
-                t = by_rate.get(rate)
-                jitter[key] = ((t or {}).get("period_jitter_ms") or {}).get("p99")
-                if jitter[key] is None:
-                    why[f"loop_jitter_ms.{key}"] = f"the {rate:g} Hz timing flight gave no figure"
+            flights = [t for t in fly.get("timing") or [] if "error" not in t]
+            by_rate = {t["rate_hz"]: t for t in flights if t.get("sync", "timer") == "telemetry"}
+            timer = {t["rate_hz"]: t for t in flights if t.get("sync", "timer") == "timer"}
+            for rate, hz in ((100.0, "100hz"), (250.0, "250hz")):
+                t = by_rate.get(rate) or {}
+                jitter[f"p99_{hz}"] = (t.get("schedule_jitter_ms") or {}).get("p99")
+                jitter[f"period_p99_{hz}"] = (t.get("period_jitter_ms") or {}).get("p99")
+                jitter[f"timer_p99_{hz}"] = ((timer.get(rate) or {}).get("period_jitter_ms")
+                                             or {}).get("p99")
+                if jitter[f"p99_{hz}"] is None:
+                    why[f"loop_jitter_ms.p99_{hz}"] = f"the {rate:g} Hz timing flight gave no figure"
             t100 = by_rate.get(100.0) or {}
-            tel = (t100.get("telemetry_to_setpoint_ms") or {}).get("all") or {}
-            latency = {k: tel.get(k) for k in ("p50", "p99", "max")}
+            tel = t100.get("telemetry_to_setpoint_ms") or {}
+            drive = (tel.get("position") or {}) if t100 else {}
+            latency = {k: drive.get(k) for k in ("p50", "p99", "max")}
+            latency["all"] = {k: (tel.get("all") or {}).get(k) for k in ("p50", "p99", "max")}
+            latency["timer"] = {k: (((timer.get(100.0) or {}).get("telemetry_to_setpoint_ms") or {})
+                                    .get("all") or {}).get(k) for k in ("p50", "p99", "max")}
             if latency["p99"] is None:
                 why["latency_ms.p99"] = "the 100 Hz timing flight gave no figure"
             proc = t100.get("process") or {}
@@ -537,10 +549,18 @@ def bench_summary(quick: bool = False, controller: str | None = None) -> dict:
                             "max": step["max_us"], "what": "the whole flight control step", **info},
         "position_step_us": {"median": pos["median_us"], "p99": pos["p99_us"], "max": pos["max_us"],
                              "what": "PositionLoop.update", **pinfo},
-        "loop_jitter_ms": {**jitter, "what": "|period - step| between consecutive ticks of "
-                                             "companion fly (spiral, bundled plant), p99"},
-        "latency_ms": {**latency, "what": "telemetry message's arrival to the send of the first "
-                                          "setpoint computed from it, per message, 100 Hz"},
+        "loop_jitter_ms": {**jitter, "what": "companion fly (spiral, bundled plant), p99, "
+                                             "loop.sync telemetry (the default): the schedule "
+                                             "jitter |(t_k - t_k-1) - (s_k - s_k-1)| against the "
+                                             "ticks' triggers s (the driving messages' arrivals, "
+                                             "or the fallback deadline); period_*: |t_k - t_k-1 "
+                                             "- step| (the stream's own spread shows through); "
+                                             "timer_*: |t_k - t_k-1 - step| with loop.sync timer"},
+        "latency_ms": {**latency, "what": "a driving message's (LOCAL_POSITION_NED) arrival to "
+                                          "the send of the first setpoint computed from it, per "
+                                          "message, 100 Hz, loop.sync telemetry; all: every "
+                                          "position and attitude message; timer: every message "
+                                          "with loop.sync timer"},
         "send_latency_ms": send,
         "mavsdk_calls_in_tick": fly_calls,
         "rss_mb": rss,
@@ -559,15 +579,23 @@ def format_summary(r: dict) -> str:
         return "null" if x is None else format(x, fmt)
 
     c = r["control_step_us"]
+    j = r["loop_jitter_ms"]
     lines = [f"control step ({c['what']}, {c['controller']}): median {c['median']:.1f} us, "
              f"p99 {c['p99']:.1f} us, max {c['max']:.1f} us",
              *([f"position loop only ({r['position_step_us']['what']}): median "
                 f"{r['position_step_us']['median']:.1f} us, p99 {r['position_step_us']['p99']:.1f} us"]
                if r.get("position_step_us") else []),
-             f"loop jitter p99: 100 Hz {v(r['loop_jitter_ms']['p99_100hz'], '.3f')} ms, "
-             f"250 Hz {v(r['loop_jitter_ms']['p99_250hz'], '.3f')} ms",
-             f"telemetry-to-setpoint latency p50 {v(r['latency_ms'].get('p50'), '.3f')} ms, p99 "
-             f"{v(r['latency_ms']['p99'], '.3f')} ms; rss {v(r['rss_mb'], '.1f')} MB, CPU "
+             f"loop jitter p99 (schedule, loop.sync telemetry): 100 Hz "
+             f"{v(j['p99_100hz'], '.3f')} ms, 250 Hz {v(j['p99_250hz'], '.3f')} ms; period "
+             f"spread {v(j.get('period_p99_100hz'), '.3f')} / {v(j.get('period_p99_250hz'), '.3f')}"
+             f" ms; loop.sync timer {v(j.get('timer_p99_100hz'), '.3f')} / "
+             f"{v(j.get('timer_p99_250hz'), '.3f')} ms",
+             f"telemetry-to-setpoint latency (the driving position) p50 "
+             f"{v(r['latency_ms'].get('p50'), '.3f')} ms, p99 {v(r['latency_ms']['p99'], '.3f')} "
+             f"ms; every message p99 {v((r['latency_ms'].get('all') or {}).get('p99'), '.3f')} "
+             f"ms; loop.sync timer p99 "
+             f"{v((r['latency_ms'].get('timer') or {}).get('p99'), '.3f')} ms",
+             f"rss {v(r['rss_mb'], '.1f')} MB, CPU "
              f"{v(r.get('cpu_share'), '.3f')} of a core",
              f"simulator {r['sim_x_realtime']:.1f}x real time, plant "
              f"{v(r['plant_x_realtime'], '.1f')}x real time"]

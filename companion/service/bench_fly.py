@@ -11,8 +11,13 @@
    timed for contrast.
 3. The loop: steps, missed steps, lateness.
 4. Timing (:func:`timing_flights`): ``companion fly`` itself, a process of its own, flies the
-   spiral at 100 Hz and at 250 Hz (``--rate-hz``); its summary (``loop``, ``process``) gives the
-   loop's period jitter (``|t_k - t_(k-1) - step|`` between consecutive ticks) and wake lateness,
+   spiral at 100 Hz and at 250 Hz (``--rate-hz``), in each loop mode (``--sync telemetry``, the
+   default, then ``timer``); its summary (``loop``, ``process``) gives the loop's schedule jitter
+   (``|(t_k - t_(k-1)) - (s_k - s_(k-1))|``, ``s`` the tick's trigger: its deadline on the timer,
+   the driving message's arrival when locked to the telemetry: what the loop adds), the period
+   spread (``|t_k - t_(k-1) - step|``, which in the telemetry mode is the stream's own), wake
+   lateness, the components of a tick's delay (a timer's wake, a message's hop to the loop and
+   on to the tick) and the garbage collector's pauses,
    the telemetry-to-setpoint latency per message (from its arrival stamp, taken on MAVSDK's
    callback thread on the service's clock, to the send of the first setpoint computed from it
    returning; p50 / p99 / max), how much of that is the tick itself (wake to send), its CPU share
@@ -93,13 +98,16 @@ def _latency_stats(flight_dir: str, t_window=None) -> dict:
 RATES_HZ = (100.0, 250.0)
 
 
+SYNCS = ("telemetry", "timer")
+
+
 def timing_flight(rate_hz: float, root: str, duration_s: float | None = None,
-                  timeout_s: float = 600.0) -> dict:
-    """``companion fly --trajectory spiral --rate-hz R --json`` as its own process (the bundled
-    plant): its loop timing, telemetry-to-setpoint latency, CPU share and peak memory."""
-    log_dir = Path(root) / f"timing-{rate_hz:g}hz"
+                  timeout_s: float = 600.0, sync: str = "telemetry") -> dict:
+    """``companion fly --trajectory spiral --rate-hz R --sync S --json`` as its own process (the
+    bundled plant): its loop timing, telemetry-to-setpoint latency, CPU share and peak memory."""
+    log_dir = Path(root) / f"timing-{sync}-{rate_hz:g}hz"
     cmd = [sys.executable, "-m", "companion", "fly", "--trajectory", "spiral", "--rate-hz",
-           f"{rate_hz:g}", "--json", "--log-dir", str(log_dir)]
+           f"{rate_hz:g}", "--sync", sync, "--json", "--log-dir", str(log_dir)]
     if duration_s:
         cmd += ["--duration", f"{duration_s:g}"]
     repo = Path(__file__).resolve().parents[2]
@@ -108,22 +116,32 @@ def timing_flight(rate_hz: float, root: str, duration_s: float | None = None,
     try:
         s = json.loads(lines[-1])
     except (IndexError, json.JSONDecodeError):
-        return {"rate_hz": rate_hz, "exit_code": proc.returncode,
+        return {"rate_hz": rate_hz, "sync": sync, "exit_code": proc.returncode,
                 "error": f"no summary: {proc.stderr.strip()[-300:]}"}
+    return timing_from_summary(rate_hz, sync, s)
+
+
+def timing_from_summary(rate_hz: float, sync: str, s: dict) -> dict:
+    """A timing flight's figures from ``companion fly --json``'s summary ``s``."""
     loop = s.get("loop") or {}
-    return {"rate_hz": rate_hz, "exit_code": s["exit_code"], "reason": s["reason"],
+    return {"rate_hz": rate_hz, "sync": sync, "exit_code": s["exit_code"], "reason": s["reason"],
             "completed": s["completed"], "log_dir": s["log_dir"], "steps": loop.get("steps"),
             "missed_steps": loop.get("missed_steps"),
-            "period_jitter_ms": loop.get("period_jitter_ms"), "late_ms": loop.get("late_ms"),
+            "period_jitter_ms": loop.get("period_jitter_ms"),
+            "schedule_jitter_ms": loop.get("schedule_jitter_ms"), "late_ms": loop.get("late_ms"),
+            "driven_ticks": loop.get("driven_ticks"), "fallback_ticks": loop.get("fallback_ticks"),
+            "components_ms": loop.get("components_ms"), "gc": loop.get("gc"),
             "telemetry_to_setpoint_ms": loop.get("telemetry_to_setpoint_ms"),
             "process": s.get("process")}
 
 
 def timing_flights(root: str, duration_s: float | None = None, say=lambda t: None) -> list[dict]:
+    """Both loop modes at each rate (the default, telemetry, first)."""
     out = []
-    for rate in RATES_HZ:
-        say(f"timing flight at {rate:g} Hz (companion fly, its own process)")
-        out.append(timing_flight(rate, root, duration_s))
+    for sync in SYNCS:
+        for rate in RATES_HZ:
+            say(f"timing flight at {rate:g} Hz, loop.sync {sync} (companion fly, its own process)")
+            out.append(timing_flight(rate, root, duration_s, sync=sync))
     return out
 
 
@@ -317,17 +335,28 @@ def format_timing(timing: list[dict]) -> str:
 
     lines = []
     for t in timing:
+        sync = t.get("sync", "timer")
         if "error" in t:
-            lines.append(f"{t['rate_hz']:g} Hz: {t['error']}")
+            lines.append(f"{t['rate_hz']:g} Hz, {sync}: {t['error']}")
             continue
         j, lat, pr = t["period_jitter_ms"], (t["telemetry_to_setpoint_ms"] or {}), t["process"] or {}
-        a = lat.get("all")
-        lines.append(f"{t['rate_hz']:g} Hz (exit {t['exit_code']}, {t['steps']} ticks, "
-                     f"{t['missed_steps']} missed): period jitter p50 {f(j, 'p50')} / p99 "
-                     f"{f(j, 'p99')} / max {f(j, 'max')} ms; late p99 {f(t['late_ms'], 'p99')} ms")
-        lines.append(f"  telemetry to setpoint ({(a or {}).get('n')} messages): p50 {f(a, 'p50')} / "
-                     f"p99 {f(a, 'p99')} / max {f(a, 'max')} ms; of it the tick (wake to send) "
-                     f"p99 {f(lat.get('tick_to_send'), 'p99')} ms")
+        sj = t.get("schedule_jitter_ms")
+        lines.append(f"{t['rate_hz']:g} Hz, loop.sync {sync} (exit {t['exit_code']}, {t['steps']} "
+                     f"ticks, {t['missed_steps']} missed, {t.get('driven_ticks')} driven, "
+                     f"{t.get('fallback_ticks')} on the fallback): schedule jitter p50 "
+                     f"{f(sj, 'p50')} / p99 {f(sj, 'p99')} ms; period spread p50 {f(j, 'p50')} / "
+                     f"p99 {f(j, 'p99')} / max {f(j, 'max')} ms; late p99 {f(t['late_ms'], 'p99')} ms")
+        for name in ("position", "attitude", "all"):
+            a = lat.get(name)
+            lines.append(f"  {name} telemetry to setpoint ({(a or {}).get('n')} messages): p50 "
+                         f"{f(a, 'p50')} / p99 {f(a, 'p99')} / max {f(a, 'max')} ms")
+        comp = t.get("components_ms") or {}
+        lines.append("  of it: " + ", ".join(f"{k.replace('_', ' ')} p50 {f(v, 'p50')} / p99 "
+                                             f"{f(v, 'p99')} ms" for k, v in comp.items()
+                                             if (v or {}).get("n")) +
+                     f"; the tick (wake to send) p99 {f(lat.get('tick_to_send'), 'p99')} ms")
+        gc = (t.get("gc") or {}).get("pauses_ms") or {}
+        lines.append(f"  GC: {gc.get('n')} pauses, max {f(gc, 'max')} ms")
         lines.append(f"  companion fly: CPU {100 * (pr.get('cpu_share') or 0):.1f} % of a core, "
                      f"peak RSS {pr.get('rss_peak_mb')} MB")
     return "\n".join(lines)

@@ -65,6 +65,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "attitude loop here and stream body rates + thrust")
     p.add_argument("--rate-hz", type=_rate, default=None, metavar="HZ",
                    help="control rate, 20-250 Hz [companion.yaml: rates.control_hz]")
+    p.add_argument("--sync", choices=("telemetry", "timer"), default=None,
+                   help="telemetry: each control tick driven by the driving message's arrival "
+                        "(the timer its fallback); timer: a fixed-rate deadline "
+                        "[companion.yaml: loop.sync]")
     p.add_argument("--setpoints", choices=("attitude", "position"), default="attitude",
                    help="attitude: the companion's controller flies (quaternion + thrust); "
                         "position: the autopilot's own position controller is given the "
@@ -237,6 +241,7 @@ def prepare(args) -> Prepared:
                               force_observer_override=getattr(args, "force_observer", None))
     cfg.origin = data["origin"]
     cfg.setpoints = getattr(args, "setpoints", "attitude") or "attitude"
+    cfg.loop_sync = getattr(args, "sync", None) or cfg.loop_sync
     cfg.attempt_marker = attempt_marker_path(args)
     cfg.lag_compensation = st.lag_compensation(data, getattr(args, "lag_compensation", None),
                                                setup.settings_file)
@@ -343,6 +348,7 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
             "settings": data, "simulated": simulated, "connect": setup.connect_url,
             "scenario": setup.scenario if simulated else None, "inner_loop": cfg.inner_loop,
             "setpoints": cfg.setpoints, "control_rate_hz": cfg.control_rate_hz,
+            "loop_sync": cfg.loop_sync, "loop_drive": cfg.loop_drive,
             "force_observer": observer, "duration_s": args.duration, "start_utc": log.dir.name,
             "python": sys.version.split()[0], "seed": None,
             "seed_note": "the service draws no random numbers; the bundled plant's seed is its "
@@ -398,6 +404,7 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
                "hover_thrust_norm": hover, "loop": stats, "simulated": simulated,
                "connect": cfg.connect_url, "vehicle": setup.vehicle_name,
                "inner_loop": cfg.inner_loop, "setpoints": cfg.setpoints,
+               "loop_sync": cfg.loop_sync, "loop_drive": cfg.loop_drive,
                "lag_compensation": lag is not None, "lag_tau_s": lag.tau_s if lag else None,
                "force_observer": observer,
                "wall_s": round(time.time() - started, 2), "process": process}

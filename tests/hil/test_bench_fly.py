@@ -21,8 +21,13 @@ def test_a_timing_flight_reports_the_loop_the_latency_per_message_and_the_proces
         assert h["n"] > 0, (part, lat)
         assert 0.0 <= h["p50"] <= h["p99"] <= h["max"] + 0.01, (part, h)
     assert lat["all"]["n"] == lat["position"]["n"] + lat["attitude"]["n"]
-    for h in (t["period_jitter_ms"], t["late_ms"]):
+    for h in (t["period_jitter_ms"], t["schedule_jitter_ms"], t["late_ms"]):
         assert h["n"] > 0 and h["p50"] <= h["p99"] <= h["max"] + 0.01, h
+    # the default loop mode: ticks driven by the position stream, or on its fallback deadline
+    assert t["sync"] == "telemetry" and t["driven_ticks"] > 0
+    assert t["driven_ticks"] + t["fallback_ticks"] == t["steps"]
+    hop = t["components_ms"]["arrival_to_handler"]
+    assert 0 < hop["n"] <= t["driven_ticks"] and hop["p50"] <= hop["p99"] <= hop["max"] + 0.01
     pr = t["process"]
     assert pr["rss_peak_mb"] > 10.0 and 0.0 < pr["cpu_share"] and pr["cpu_s"] > 0.0
     assert "250 Hz" in bench_fly.format_timing([t])
