@@ -210,6 +210,27 @@ def stamper(clock: Clock) -> Callable[[], float]:
     return clock.now
 
 
+def run_queue_reader() -> Callable[[], float] | None:
+    """A reader of the calling thread's run-queue wait so far (s): the kernel's count of the time
+    it was runnable but waiting for a CPU (``/proc/thread-self/schedstat``, its second field; a
+    ``pread`` of a few microseconds). None where there is none (not Linux, no schedstat). For the
+    loop's timing figures only: how much of a late wake was the scheduler's."""
+    import os
+    try:
+        fd = os.open("/proc/thread-self/schedstat", os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+    except (OSError, AttributeError):
+        return None
+
+    def read() -> float:
+        try:
+            return int(os.pread(fd, 96, 0).split()[1]) * 1e-9
+        except (OSError, IndexError, ValueError):
+            return float("nan")
+
+    read.close = lambda: os.close(fd)                    # type: ignore[attr-defined]
+    return read
+
+
 def perf_s() -> float:
     """Real seconds of a high-resolution counter, to measure computation; never for control."""
     return time.perf_counter()

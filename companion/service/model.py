@@ -152,6 +152,9 @@ class StepStats:
     wake_to_tick: Histogram = field(default_factory=Histogram)
     arrival_to_handler: Histogram = field(default_factory=Histogram)
     handler_to_tick: Histogram = field(default_factory=Histogram)
+    # the loop thread's run-queue wait (runnable, waiting for a CPU) from one tick to the next:
+    # the scheduler's share of a late wake (the rest of it: the GIL, the loop's other work)
+    run_queue: Histogram = field(default_factory=Histogram)
     driven_ticks: int = 0             # loop.sync telemetry: ticks a driving message woke
     fallback_ticks: int = 0           # ... and ticks its fallback deadline woke
     # telemetry to setpoint: from a message's arrival (the link's stamp) to the first setpoint
@@ -178,7 +181,8 @@ class StepStats:
                 "components_ms": {"deadline_to_wake": self.deadline_to_wake.summary_ms(),
                                   "wake_to_tick": self.wake_to_tick.summary_ms(),
                                   "arrival_to_handler": self.arrival_to_handler.summary_ms(),
-                                  "handler_to_tick": self.handler_to_tick.summary_ms()},
+                                  "handler_to_tick": self.handler_to_tick.summary_ms(),
+                                  "run_queue_per_tick": self.run_queue.summary_ms()},
                 "telemetry_to_setpoint_ms": {
                     "all": self.position_to_setpoint.merged(self.attitude_to_setpoint).summary_ms(),
                     "position": self.position_to_setpoint.summary_ms(),
