@@ -21,7 +21,7 @@ from companion.service.model import MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_
 from companion.service.service import EXIT_FAILSAFE, EXIT_OK, Phase
 from tests.grid import assert_phase_covers_grid
 from tests.unit.test_service_loop import (FakeLink, fly, make_service, now, on_virtual_time,
-                                          record_sends, settings)
+                                          once_tracking, record_sends, settings)
 
 
 class StreamingLink(FakeLink):
@@ -92,6 +92,18 @@ class StreamingLink(FakeLink):
             await asyncio.sleep(0.02)
 
 
+def also_on_setpoint(link, fn):
+    """Make ``link`` call ``fn(link, fields)`` at every setpoint sent, before any hook it has."""
+    hook = link.on_setpoint
+
+    def both(lk, fields):
+        fn(lk, fields)
+        if hook:
+            hook(lk, fields)
+
+    link.on_setpoint = both
+
+
 def locked(**over):
     return settings(loop_sync="telemetry", loop_drive="position", **over)
 
@@ -103,13 +115,8 @@ async def test_a_setpoint_follows_each_driving_message_at_once_computed_from_it(
     svc, ctl = make_service(locked(), link)
     sends = record_sends(svc, link)
     seen = []                       # the position the step read at each send
-    hook = link.on_setpoint
-
-    def look(lk, fields):
-        seen.append((now(), svc.snap.position_rx_s, svc.snap.position_count))
-        hook(lk, fields)
-
-    link.on_setpoint = look
+    also_on_setpoint(link, lambda lk, f: seen.append((now(), svc.snap.position_rx_s,
+                                                      svc.snap.position_count)))
     # WHEN the service flies a 1 s trajectory locked to the telemetry
     res = await fly(svc, link)
     assert res.exit_code == EXIT_OK, res.reason
@@ -163,21 +170,13 @@ async def test_after_a_burst_the_loop_is_driven_by_each_message_again():
     # virtual time an instant after the start of tracking
     link = StreamingLink()
     svc, _ = make_service(locked(), link, duration_s=2.0)
+    armed = once_tracking(svc, link, 0.0, lambda lk: setattr(lk, "extra_after", (now() + 0.2, 0.003)))
     sends = record_sends(svc, link)
-    burst = {}
-
-    def arm(lk, fields):
-        if "t" not in burst and svc.phase == Phase.TRACKING:
-            burst["t"] = now() + 0.2
-            lk.extra_after = (burst["t"], 0.003)
-
-    hook = link.on_setpoint
-    link.on_setpoint = lambda lk, f: (arm(lk, f), hook(lk, f))
     res = await fly(svc, link)
     assert res.exit_code == EXIT_OK, res.reason
     # THEN the extra message did not tick a slot of its own or shift the grid onto itself: a step
     # after it, every position drives its own setpoint at its arrival again
-    later = [t for t, ph, _ in sends if ph == Phase.TRACKING and t > burst["t"] + 0.02]
+    later = [t for t, ph, _ in sends if ph == Phase.TRACKING and t > armed["t"] + 0.2 + 0.02]
     rx = set(link.position_rx)
     assert len(later) > 100 and all(t in rx for t in later)
     assert res.stats["telemetry_to_setpoint_ms"]["position"]["max"] <= 1e3 * 0.01
@@ -188,21 +187,8 @@ async def test_a_stalled_stream_ticks_on_the_fallback_deadline_trips_the_stale_f
     # GIVEN a vehicle whose telemetry stops half-way through the trajectory
     link = StreamingLink()
     svc, _ = make_service(locked(), link, duration_s=3.0)
+    stopped = once_tracking(svc, link, 0.3, lambda lk: setattr(lk, "position_on", False))
     sends = record_sends(svc, link)
-    stopped = {}
-
-    def stall(lk, fields):
-        if "t" not in stopped and svc.phase == Phase.TRACKING and svc._traj_time() > 0.3:
-            stopped["t"] = now()
-            lk.position_on = False
-
-    hook = link.on_setpoint
-
-    def both(lk, fields):
-        stall(lk, fields)
-        hook(lk, fields)
-
-    link.on_setpoint = both
     res = await fly(svc, link)
     # THEN the loop went on ticking without it, on its fallback deadline once a step (never
     # faster, never stopping), until the stale-telemetry failsafe levelled the vehicle and HOLD
