@@ -46,6 +46,7 @@ MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_DO_REPOSITION = 192
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_RESULT_IN_PROGRESS = 5
+HOVER_PARAMS = ("MPC_THR_HOVER", "MOT_THST_HOVER")   # read just before home is taken
 _GRID_EPS_S = 1e-7
 _ANCHOR_WINDOW_S = 0.15
 _EARLY_S = 1e-6        # an answer comes this much before the event the service logged after it
@@ -90,7 +91,8 @@ class ReplayTimeLoop(VirtualTimeLoop):
                 i = int(np.searchsorted(self._sorted_k, k))
                 tau = self._rows[int(self._sorted_k[i])]
             self.retimed_steps += 1
-            return max(when, self.v0 + tau)
+            # (a telemetry-locked flight's tick can have run before its grid time: late_s < 0)
+            return max(self.time(), self.v0 + tau)
         if "prestream" in self._anchors and abs(rel - self._anchors["prestream"]) < _ANCHOR_WINDOW_S:
             task = asyncio.current_task(self)
             name = task.get_name() if task is not None else ""
@@ -293,7 +295,10 @@ class ReplayLink:
             await self._until(self._v(now + timeout_s))
             raise LinkError(f"parameter {name}: not in the recording")
         tau, e = hit
-        await self._until(self._v(max(tau - _EARLY_S, now)))
+        when = tau - _EARLY_S
+        if e.get("event") == "param" and name in HOVER_PARAMS and "home" in self.tl.anchors:
+            when = self.tl.anchors.pop("home")       # home is the position of that moment
+        await self._until(self._v(max(when, now)))
         if e.get("event") == "warning":
             raise LinkError(str(e.get("error", f"parameter {name}: not read")))
         return e.get("value")
@@ -353,6 +358,10 @@ def build(rec: Recording, controller: str | None = None, config_file: str | None
                               file=file, force_observer_override=None if "force_observer" not in meta
                               else "off" if meta["force_observer"] is None else "on")
     cfg.origin = data["origin"]
+    # the steps run at their recorded times (ReplayTimeLoop), whichever loop mode made them (a
+    # telemetry-locked flight's ticks, t_loop_s + late_s, are played on the timer's grid), and
+    # whatever --config says
+    cfg.loop_sync = "timer"
     cfg.setpoints = meta.get("setpoints") or "attitude"
     cfg.attempt_marker = None
     trajectory = config.load_trajectory(meta["trajectory"])

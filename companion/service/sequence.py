@@ -82,12 +82,25 @@ class Sequencer:
 
     # ------------------------------------------------------------------ waiting
     async def _wait_for(self, what: str, cond: Callable[[], bool], timeout_s: float,
-                        poll_s: float = 0.05) -> None:
+                        poll_s: float = 0.05, on_telemetry: bool = False) -> None:
+        """Until ``cond()``, checked every ``poll_s`` (``on_telemetry``: and after each telemetry
+        message, so that the wait ends at the message that made it true: the same one in a
+        replay of the flight); LinkError after ``timeout_s``."""
         end = self.clock.now() + timeout_s
         while not cond():
             if self.clock.now() > end:
                 raise LinkError(f"timed out after {timeout_s:.0f} s waiting for {what}")
-            await self.clock.sleep(poll_s)
+            if not on_telemetry:
+                await self.clock.sleep(poll_s)
+                continue
+            fut = asyncio.get_running_loop().create_future()
+            self._telemetry_waiters.append(fut)
+            try:
+                await asyncio.wait_for(fut, poll_s)
+            except asyncio.TimeoutError:
+                pass
+            finally:
+                self._telemetry_waiters.remove(fut)
 
     def _check_abort(self) -> None:
         if self.verdict is not None:
@@ -173,14 +186,21 @@ class Sequencer:
         self.event("connected", url=cfg.connect_url, autopilot=link.autopilot)
         self.say(f"autopilot found ({link.autopilot})")
         tm = self.telemetry
+        locked = cfg.loop_sync == "telemetry"
+        position, attitude = tm.on_position, tm.on_attitude
+        position_hz, attitude_hz = cfg.position_rate_hz, cfg.attitude_rate_hz
+        if locked and cfg.loop_drive == "attitude":     # the driving stream, at the control rate
+            attitude, attitude_hz = self._driving(attitude), cfg.control_rate_hz
+        elif locked:
+            position, position_hz = self._driving(position), cfg.control_rate_hz
         for name, handler in (("HEARTBEAT", self._on_heartbeat),
-                              ("LOCAL_POSITION_NED", tm.on_position),
-                              ("ATTITUDE_QUATERNION", tm.on_attitude),
+                              ("LOCAL_POSITION_NED", position),
+                              ("ATTITUDE_QUATERNION", attitude),
                               ("EXTENDED_SYS_STATE", tm.on_extended_state),
                               ("STATUSTEXT", self._on_statustext)):
             self._tasks.append(asyncio.create_task(self._pump(name, handler), name=f"stream-{name}"))
-        for msg_id, rate in ((MSG_LOCAL_POSITION_NED, cfg.position_rate_hz),
-                             (MSG_ATTITUDE_QUATERNION, cfg.attitude_rate_hz)):
+        for msg_id, rate in ((MSG_LOCAL_POSITION_NED, position_hz),
+                             (MSG_ATTITUDE_QUATERNION, attitude_hz)):
             try:
                 res = await link.set_message_rate(msg_id, rate)
                 self.event("command", command="SET_MESSAGE_INTERVAL", message_id=msg_id,
@@ -244,7 +264,7 @@ class Sequencer:
         # new subscriber the heartbeat they hold, so this costs no time after connect)
         await self._wait_for("a position estimate and a heartbeat", lambda: self.telemetry.estimate_ok(
             self.clock.now(), cfg.failsafe.position_max_age_s) and self.snap.mode is not None,
-                             cfg.estimate_timeout_s)
+                             cfg.estimate_timeout_s, on_telemetry=True)
         if self.link.autopilot == "ardupilot":
             await self._check_ardupilot()
         hover0 = await self._read_hover_thrust()

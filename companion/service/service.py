@@ -6,11 +6,11 @@ The control law is the paper's (Fig. 2's outer loop with the eq. 18 FOPID-S-plan
 - one long-lived task per telemetry stream (LOCAL_POSITION_NED, ATTITUDE_QUATERNION, HEARTBEAT,
   EXTENDED_SYS_STATE, STATUSTEXT) writes a latest-value snapshot (:mod:`.telemetry`) stamped with
   its arrival time;
-- the control loop runs from connection to the end on its own fixed-rate deadline on the
-  injected clock (:mod:`.clock`): step ``k`` is due at ``t0 + k * step_s``; a late step is logged
-  (overrun and jitter are measured), missed steps are skipped, and the controller is always
-  updated with ``dt_s = step_s`` so the fractional operators stay on their fixed grid; trajectory
-  time is the grid time;
+- the control loop (:mod:`.loops`) runs from connection to the end, one tick per slot of its
+  grid on the injected clock (:mod:`.clock`): driven by the arrival of the driving telemetry
+  message (``loop.sync: telemetry``, the default; the timer is its fallback deadline) or by a
+  fixed-rate deadline (``timer``); missed slots are skipped and counted, the controller is always
+  updated with ``dt_s = step_s``, and trajectory time is the grid time;
 - each step takes the state's reference (:mod:`.reference`), runs the control step
   (:mod:`.step`: position loop, hover-thrust scaling, optional attitude loop, the hard gates) and
   sends the setpoint at once through the link's synchronous send (never behind a pending command);
@@ -51,6 +51,7 @@ from companion.service.modes import decode_heartbeat
 from companion.service.ownership import NotOurs, Ownership  # noqa: F401  (re-exported)
 from companion.service.reference import FlightReference
 from companion.service.sdnotify import SdNotifier
+from companion.service.loops import ControlLoop
 from companion.service.sequence import Sequencer
 from companion.service import setpoint as sp
 from companion.service.step import ControlStep
@@ -61,7 +62,7 @@ __all__ = ["FlightService", "Phase", "ServiceSettings", "FlightResult", "NotOurs
            "EXIT_LINK_LOST", "EXIT_REFUSED"]
 
 
-class FlightService(Sequencer, FailsafeActions):
+class FlightService(Sequencer, FailsafeActions, ControlLoop):
     """One flight. ``run()`` returns a :class:`FlightResult`; it never raises for flight trouble.
 
     ``clock``: the one clock the service reads and sleeps on (default: the running loop's,
@@ -112,8 +113,14 @@ class FlightService(Sequencer, FailsafeActions):
         self._track_rows = 0
         self._seen_position = self._seen_attitude = None  # telemetry counts the last send saw
         self._tick_s = math.nan              # clock.now() when the present tick woke
+        self._wake: asyncio.Future | None = None  # set by the driving message (loop.sync telemetry)
+        self._slot_phase = 0.0               # the telemetry-locked grid's phase (s)
+        self._drive_handled_s = math.nan     # when the newest driving message's handler ran
+        self._run_queue = None               # the loop thread's run-queue wait reader (stats)
+        self._run_queue_s = math.nan
         self._tasks: list[asyncio.Task] = []
         self._waiters: list[tuple[Callable[[], bool], asyncio.Future]] = []
+        self._telemetry_waiters: list[asyncio.Future] = []
 
     # ------------------------------------------------------------------ what the state says
     @property
@@ -199,6 +206,10 @@ class FlightService(Sequencer, FailsafeActions):
                     handler(rx_s, fields)
                 except Exception as exc:      # a malformed message must not kill the stream
                     self.event("warning", what=f"{name} handler", error=repr(exc))
+                if self._telemetry_waiters:   # a wait on what the telemetry says (_wait_for)
+                    for fut in self._telemetry_waiters:
+                        if not fut.done():
+                            fut.set_result(None)
 
     def _on_heartbeat(self, rx_s: float, f: dict) -> None:
         mode = decode_heartbeat(f.get("autopilot", 0), f.get("base_mode", 0), f.get("custom_mode", 0))
@@ -362,55 +373,6 @@ class FlightService(Sequencer, FailsafeActions):
         self.recorder.row(rec.Row(self._grid_k * self.cfg.step_s, int(self.phase), tracking,
                                   self.snap, setp, info, self._hover_norm(), now_s, late_s,
                                   compute, latency))
-
-    # ------------------------------------------------------------------ the loop
-    async def _control_loop(self) -> None:
-        clock = self.clock
-        step = self.cfg.step_s
-        if self._grid_t0 is None:
-            self._grid_t0 = clock.now()
-            k = 0
-        else:
-            # a restarted loop (control-loop-2) continues the same grid, so that t_loop_s and the
-            # phase timing stay right: the first step is the next one due
-            k = max(self._grid_k + 1, int(math.ceil((clock.now() - self._grid_t0) / step)))
-        t0 = self._grid_t0
-        prev_k, prev_now = -2, math.nan
-        # a clock that can wake on a deadline (LoopClock: a timer fd, not asyncio's millisecond
-        # rounding) sleeps to it; another sleeps the delay
-        sleep_until = getattr(clock, "sleep_until", None)
-        while True:                           # until run() cancels it
-            due = t0 + k * step
-            delay = due - clock.now()
-            if delay > 0:
-                if sleep_until is not None:
-                    await sleep_until(due)
-                else:
-                    await clock.sleep(delay)
-            now = clock.now()
-            late = now - due
-            if late > step:                   # missed whole steps: skip them, keep the grid
-                skipped = int(late // step)
-                k += skipped
-                self.stats.missed += skipped
-                self.stats.overruns += 1
-                if now - self._last_overrun_log > 1.0:
-                    self.event("overrun", late_ms=round(1e3 * late, 2), skipped=skipped,
-                               phase=self.phase.name)
-                    self._last_overrun_log = now
-                due = t0 + k * step
-                late = now - due
-            self._grid_k = k
-            st = self.stats
-            st.steps += 1
-            st.late_sum_s += late
-            st.late_max_s = max(st.late_max_s, late)
-            st.late.add(late)
-            if k == prev_k + 1:               # the period since the last tick (none across a skip)
-                st.period_error.add(abs(now - prev_now - step))
-            prev_k, prev_now = k, now
-            self._step(now, late)
-            k += 1
 
     # ------------------------------------------------------------------ run
     async def run(self, install_signals: bool = True) -> FlightResult:
