@@ -20,7 +20,14 @@ gain file):
   at ``rate_pos_hz`` (a list to draw from; by default the gain files' 100 Hz only);
 - wind: the disturbance file (its square-wave wind and control noise, seeded) plus a steady wind
   of ``U(0, 3)`` N in a random horizontal direction from a random start in (0, 10) s;
-- the noise seed of the disturbance, one per condition.
+- the noise seed of the disturbance, one per condition;
+- with :data:`PLANT_SPREAD` (the vehicles that fly, e.g. the Z410's tuning) also the **autopilot's
+  attitude response** ``attitude_lag_s``: ``U(0.1, 0.3)`` s, the first-order lag with which the
+  autopilot's cascade follows the companion's attitude setpoint (``simulate(attitude_lag_s=...)``:
+  PX4's ``1 / MC_ROLL_P`` = 0.15 s on the Z410 and on ArduPilot, 0.25 s on PX4 SITL's SIH
+  airframe, MC_ROLL_P 4), in place of the simulator's own inner loop with its rate feed-forward.
+  Drawn last in each condition; without the key nothing is drawn (the sets of the spread without
+  it are the same as before it existed).
 
 The cost of a gain set on a condition (:func:`evaluate`): eq. 22's IAE summed over the axes
 (m s) plus ``effort_weight`` times the control effort ``integral |u|^2 dt`` of the position
@@ -47,6 +54,9 @@ DEFAULT_SPREAD: dict[str, Any] = {
     "wind_n": [0.0, 3.0],                 # uniform magnitude of a steady horizontal wind
     "wind_start_s": [0.0, 10.0],          # uniform
 }
+#: the spread of the vehicles that fly on an autopilot: DEFAULT_SPREAD and the autopilot's
+#: attitude response (module docstring)
+PLANT_SPREAD: dict[str, Any] = dict(DEFAULT_SPREAD, attitude_lag_s=[0.1, 0.3])
 DIVERGED_COST = 1.0e6
 #: the control-effort weight (s^4: m^2/s^3 -> m s) of the default cost; on the paper vehicle
 #: it makes the effort term 5-10 % of the cost (IAE about 1000 m s, effort 2000-4000 m^2/s^3)
@@ -93,6 +103,7 @@ def draw_conditions(vehicle_mapping: Mapping[str, Any], runs: list[tuple[dict, M
         start = float(rng.uniform(*spread["wind_start_s"]))
         seed = int(rng.integers(0, 2 ** 31 - 1))
         latency = float(rng.uniform(*spread["latency_s"]))
+        att_lag = float(rng.uniform(*spread["attitude_lag_s"])) if spread.get("attitude_lag_s") else 0.0
         traj, disturbance = runs[i % len(runs)]
         dist = {k: v for k, v in dict(disturbance).items() if k != "notes"}
         force = [wind * math.cos(heading), wind * math.sin(heading), 0.0]
@@ -104,11 +115,15 @@ def draw_conditions(vehicle_mapping: Mapping[str, Any], runs: list[tuple[dict, M
             dist["constant_wind"] = {"force_n": force, "t_start_s": start, "t_end_s": None}
         draw.update(rate_pos_hz=rate, latency_s=latency, wind_n=wind,
                     wind_heading_deg=math.degrees(heading), wind_start_s=start)
+        if spread.get("attitude_lag_s"):
+            draw["attitude_lag_s"] = att_lag
         dur = float(traj["duration_s"]) if duration_s is None else min(float(duration_s),
                                                                        float(traj["duration_s"]))
         out.append({"index": i, "vehicle": veh, "trajectory": dict(traj), "disturbance": dist,
                     "seed": seed, "rate_pos_hz": rate, "latency_s": latency, "duration_s": dur,
                     "draw": draw})
+        if spread.get("attitude_lag_s"):
+            out[-1]["attitude_lag_s"] = att_lag
     return out
 
 
@@ -154,7 +169,8 @@ def evaluate(condition: Mapping[str, Any], position: Mapping[str, Any], attitude
         r = sim.simulate(vehicle, traj, position, attitude, condition["disturbance"],
                          duration_s=condition["duration_s"], rate_pos_hz=condition["rate_pos_hz"],
                          seed=int(condition["seed"]), loop=loop,
-                         latency_s=float(condition.get("latency_s", 0.0)))
+                         latency_s=float(condition.get("latency_s", 0.0)),
+                         attitude_lag_s=float(condition.get("attitude_lag_s", 0.0)))
     except sim.SimulationDiverged as e:
         return {**out, "cost": DIVERGED_COST, "iae": math.nan, "effort": math.nan,
                 "itae": math.nan, "diverged": f"at {e.t_s:.2f} s: {e.reason}"}

@@ -113,6 +113,11 @@ TRAINING = {
     ],
 }
 
+#: the spread of the Monte-Carlo conditions per vehicle: the Z410 flies on an autopilot, so its set
+#: holds the autopilot's attitude response (montecarlo.PLANT_SPREAD); the paper's vehicle is the
+#: simulator's own (Table 2)
+SPREAD = {"paper": montecarlo.DEFAULT_SPREAD, "z410": montecarlo.PLANT_SPREAD}
+
 #: how the FOPID (and the PID) alone are designed, per vehicle (see docs/tuning.md)
 DESIGN = {"paper": "frequency", "z410": "optuna"}
 
@@ -302,6 +307,7 @@ class Search:
     log: object = print
     mc: dict = field(default_factory=dict)          # how the conditions were drawn (recorded)
     incumbent: bool = True      # enqueue the shipped gains (configs/gains/) as each stage's trial 0
+    stage_trials: dict = field(default_factory=dict)   # a stage's own budget (else ``trials``)
 
 
 def gain_space(att: dict, fractional: bool) -> tuple[list[Param], dict]:
@@ -398,7 +404,7 @@ def _bar(total: int, desc: str, enabled: bool):
 def run_stage(search: Search, stage: str, space: list[Param], x0: dict, make_spec,
               fixed: dict | None = None, incumbent: dict | None = None) -> dict:
     """One Optuna study: ``make_spec(params)`` -> position spec, evaluated on every condition;
-    ``search.trials`` completed trials in the study (counting those of earlier or other runs).
+    ``budget`` completed trials in the study (counting those of earlier or other runs).
     The first trials are ``incumbent`` (the shipped gains' parameters, when given: the best found
     is then never worse than them on this set) and the start point ``x0``; the bounds are widened
     to hold the incumbent where it lies outside them. Returns the best trial's params, spec,
@@ -437,19 +443,20 @@ def run_stage(search: Search, stage: str, space: list[Param], x0: dict, make_spe
                 if t.state == optuna.trial.TrialState.COMPLETE]
 
     done = len(complete())
+    budget = search.stage_trials.get(stage, search.trials)
     m = len(search.conditions)
-    search.log(f"    study {name} in {search.storage}: {done} of {search.trials} trials done, "
+    search.log(f"    study {name} in {search.storage}: {done} of {budget} trials done, "
                f"{m} conditions each")
-    bar = _bar(max(0, search.trials - done) * m, stage, search.progress)
+    bar = _bar(max(0, budget - done) * m, stage, search.progress)
     workers = set()
     try:
-        while done < search.trials:
+        while done < budget:
             if done == 0 and not study.trials:
                 for start in starts:
                     study.enqueue_trial({k: float(v) for k, v in start.items()})
-                k = min(len(starts), search.trials)   # the starts alone, then the sampler's batches
+                k = min(len(starts), budget)   # the starts alone, then the sampler's batches
             else:
-                k = min(search.batch, search.trials - done)
+                k = min(search.batch, budget - done)
             trials = [study.ask(dists) for _ in range(k)]
             futures, owner = [], {}
             try:
@@ -477,7 +484,7 @@ def run_stage(search: Search, stage: str, space: list[Param], x0: dict, make_spe
             done = len(complete())
             if not bar.disable:
                 best = study.best_trial
-                bar.write(f"    {stage}: {done}/{search.trials} trials, best #{best.number} "
+                bar.write(f"    {stage}: {done}/{budget} trials, best #{best.number} "
                           f"cost {best.value:.2f}")
     finally:
         bar.close()
@@ -533,9 +540,9 @@ def mc_set(vehicle_name: str, n: int, mc_seed: int, duration_s: float | None) ->
     """The Monte-Carlo conditions of a vehicle (on its TRAINING runs) and how they were drawn."""
     vehicle = config.load_vehicle(config.resolve_preset("vehicles", vehicle_name))
     conds = montecarlo.draw_conditions(vehicle.to_mapping(), load_runs(vehicle_name), n, mc_seed,
-                                       duration_s=duration_s)
+                                       duration_s=duration_s, spread=SPREAD[vehicle_name])
     return conds, {"n": n, "mc_seed": mc_seed, "duration_s": duration_s,
-                   "spread": montecarlo.DEFAULT_SPREAD,
+                   "spread": SPREAD[vehicle_name],
                    "runs": [{"trajectory": t["trajectory"], "disturbance": t["disturbance"]}
                             for t in TRAINING[vehicle_name]]}
 
@@ -781,6 +788,18 @@ def _worker_list(text: str) -> list[int]:
     return [_count(x) for x in text.split(",") if x.strip()]
 
 
+def _stage_trials(text: str) -> dict:
+    from companion.cliargs import count as _count
+
+    out = {}
+    for part in (x.strip() for x in text.split(",") if x.strip()):
+        stage, _, n = part.partition("=")
+        if stage not in ("fopid", "pid", "splane") or not n:
+            raise argparse.ArgumentTypeError(f"STAGE=N with STAGE one of fopid, pid, splane; got {part!r}")
+        out[stage] = _count(n)
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     from companion.cliargs import count as _count, positive as _positive, seed as _seed
 
@@ -790,6 +809,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="how the FOPID / PID alone are designed [paper: frequency, z410: optuna]")
     ap.add_argument("--trials", type=_count, default=TRIALS,
                     help="completed trials per searched stage, in the study [%(default)s]")
+    ap.add_argument("--stage-trials", type=_stage_trials, default={}, metavar="STAGE=N,...",
+                    help="another budget for some stages (fopid, pid, splane), e.g. pid=1: only "
+                         "the shipped PID (trial 0) [--trials for each]")
     ap.add_argument("--conditions", type=_count, default=CONDITIONS,
                     help="Monte-Carlo conditions per trial [%(default)s]")
     ap.add_argument("--mc-seed", type=_seed, default=MC_SEED,
@@ -859,7 +881,8 @@ def main(argv=None) -> int:
                    "trials": args.trials, "batch": args.batch, "effort_weight": args.effort_weight,
                    "study_prefix": args.study, "progress": not args.no_progress,
                    "conditions": args.conditions, "mc_seed": args.mc_seed,
-                   "duration_s": args.duration, "incumbent": not args.no_incumbent}
+                   "duration_s": args.duration, "incumbent": not args.no_incumbent,
+                   "stage_trials": args.stage_trials}
     log = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
     if args.bench:
         if args.scheduler:

@@ -38,6 +38,17 @@ Gain-file layout this module reads (``configs/gains/*.yaml``): ``position`` and 
 controller specs for ``controllers.build`` (3 channels each; position output in m/s^2, attitude
 output in rad/s^2); ``loop`` as above; ``rates`` (optional) ``rate_pos_hz`` / ``rate_att_hz``.
 
+Autopilot attitude response (``attitude_lag_s``, default 0: off, the simulator as it was): on
+the real vehicle the companion sends an attitude setpoint and the autopilot's cascade follows it
+(PX4 offboard attitude mode: the attitude P law ``w_sp = MC_ROLL_P e`` clipped to the rate limits,
+then the rate loop; no body-rate feed-forward from the companion), about a first-order lag of
+``1 / MC_ROLL_P`` = 0.15 s, slower on a soft vehicle. With ``attitude_lag_s = tau > 0`` the
+wanted attitude ``q_d`` goes through that law first: at each attitude step the filtered attitude
+``q_f`` turns by ``clip(e / tau, -rate_max, rate_max) dt_s`` (``e`` the error vector from ``q_f``
+to ``q_d``, eq. 20), and the attitude loop tracks ``q_f`` with ``q_f``'s own rate as its
+feed-forward (in place of the reference's): the vehicle's attitude follows ``q_d`` about as
+``1 / (tau s + 1)``. The lag used is recorded in the result.
+
 ``force_observer`` (a :class:`~companion.core.force_observer.ForceObserverConfig`, default None:
 off, as in the paper) runs the external-force observer at the position rate on the model's
 velocity and attitude and the thrust commanded at the previous position step, and feeds its
@@ -186,6 +197,7 @@ class SimResult:
     off_grid_steps: dict[str, int] = field(default_factory=dict)
     lag_compensation: dict[str, np.ndarray] = field(default_factory=dict)  # lag_tau_s, lag_horizon_s (N,) when on
     latency_s: float = 0.0           # telemetry latency the position loop saw (physics-step grid)
+    attitude_lag_s: float = 0.0      # the autopilot attitude response's lag (0: off)
     # (N, 3) the force observer's estimate (its negative is fed forward), m/s^2; nan: off
     force_obs: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
@@ -231,6 +243,27 @@ def feedforward_body(q, omega_earth, rate_max) -> tuple[float, float, float]:
     return (max(-rx, min(rx, bx)), max(-ry, min(ry, by)), max(-rz, min(rz, bz)))
 
 
+def _attitude_lag_step(q_f, q_d, tau_s: float, dt_s: float, rx: float, ry: float, rz: float):
+    """One step of the autopilot's attitude response (module docstring): the P law
+    ``w = clip(e / tau_s, -rate_max, rate_max)`` on the error vector ``e`` from ``q_f`` to ``q_d``
+    (eq. 20, body axes of ``q_f``), ``q_f`` turned by ``w dt_s``; returns (new ``q_f``, ``w``)."""
+    ex, ey, ez = error_vector_fast(q_d, q_f)
+    wx = max(-rx, min(rx, ex / tau_s))
+    wy = max(-ry, min(ry, ey / tau_s))
+    wz = max(-rz, min(rz, ez / tau_s))
+    hx, hy, hz = 0.5 * wx * dt_s, 0.5 * wy * dt_s, 0.5 * wz * dt_s
+    n = math.sqrt(hx * hx + hy * hy + hz * hz)
+    c, s = math.cos(n), (math.sin(n) / n if n > 1e-12 else 1.0)
+    dw, dx, dy, dz = c, s * hx, s * hy, s * hz
+    aw, ax, ay, az = q_f
+    w = aw * dw - ax * dx - ay * dy - az * dz
+    x = aw * dx + ax * dw + ay * dz - az * dy
+    y = aw * dy - ax * dz + ay * dw + az * dx
+    z = aw * dz + ax * dy - ay * dx + az * dw
+    m = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    return (w * m, x * m, y * m, z * m), (wx, wy, wz)
+
+
 def _ratio(fast: float, slow: float, what: str) -> int:
     r = fast / slow
     n = int(round(r))
@@ -256,7 +289,8 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
              seed: int = 0, progress: Callable[[float], None] | None = None, *,
              loop: Mapping[str, Any] | LoopSettings | None = None, start_m=None,
              ground_z_m: float | None = 0.0, diverge_error_m: float = DIVERGE_ERROR_M,
-             lag_compensation=None, latency_s: float = 0.0, force_observer=None) -> SimResult:
+             lag_compensation=None, latency_s: float = 0.0, force_observer=None,
+             attitude_lag_s: float = 0.0) -> SimResult:
     """Fly ``trajectory`` with the two controllers on ``vehicle``; see the module docstring.
 
     ``disturbance``: a disturbance-file mapping (built here with ``seed``), a built
@@ -266,6 +300,7 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
     ``latency_s``: telemetry latency (s, >= 0) of the state the position loop acts on, rounded to
     whole physics steps (module docstring).
     ``force_observer``: a ``ForceObserverConfig`` (module docstring) or None.
+    ``attitude_lag_s``: the autopilot's attitude response (s, >= 0; 0: off), module docstring.
     Raises ``ValueError`` for bad arguments, :class:`SimulationDiverged` if the vehicle diverges.
     """
     if duration_s is None:
@@ -282,6 +317,10 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
             and math.isfinite(latency_s) and 0.0 <= latency_s <= 1.0):
         raise ParameterError("latency_s", "a number in [0, 1] (s)", latency_s)
     n_lat = int(round(float(latency_s) * physics_hz))
+    if not (isinstance(attitude_lag_s, (int, float)) and not isinstance(attitude_lag_s, bool)
+            and math.isfinite(attitude_lag_s) and 0.0 <= attitude_lag_s <= 5.0):
+        raise ParameterError("attitude_lag_s", "a number in [0, 5] (s)", attitude_lag_s)
+    att_lag = float(attitude_lag_s)
     n_att = _ratio(rate_att_hz, rate_pos_hz, "rate_att_hz / rate_pos_hz")
     n_phys = _ratio(physics_hz, rate_att_hz, "physics_hz / rate_att_hz")
     dt_pos, dt_att, dt_phys = 1.0 / rate_pos_hz, 1.0 / rate_att_hz, 1.0 / physics_hz
@@ -351,7 +390,8 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
             disturbance=dist.describe(),
             off_grid_steps={"position": int(pos_ctrl.off_grid_steps),
                             "attitude": int(att_ctrl.off_grid_steps)},
-            lag_compensation=lag_rows, latency_s=n_lat / float(physics_hz))
+            lag_compensation=lag_rows, latency_s=n_lat / float(physics_hz),
+            attitude_lag_s=att_lag)
 
     # the reference, and (with feed-forward) the body rate of the attitude that realises the
     # reference acceleration alone (differential flatness), differenced over one position step
@@ -377,12 +417,16 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
     # the delay line of the telemetry: a ring of the states after the last n_lat + 1 physics
     # steps; the slot written next (seen_head) holds the one n_lat steps old
     seen_line = [x] * (n_lat + 1) if n_lat else None
+    # the autopilot's attitude response: the filtered attitude the attitude loop tracks
+    q_f = tuple(float(c) for c in x[6:10]) if att_lag > 0.0 else None
+    rx_max, ry_max, rz_max = rate_max
     seen_head, seen_size = 0, n_lat + 1
     for k in range(n_rows):
         t = k * dt_pos
         ref = refs[k]
         xs = x if seen_line is None else seen_line[seen_head]    # what the companion sees
-        wff = None if omega_ffs_earth[k] is None else feedforward_body(xs[6:10], omega_ffs_earth[k], rate_max)
+        wff = (None if omega_ffs_earth[k] is None or q_f is not None
+               else feedforward_body(xs[6:10], omega_ffs_earth[k], rate_max))
         p = x[0:3]
         v = x[3:6]
         ex, ey, ez = ref.p[0] - p[0], ref.p[1] - p[1], ref.p[2] - p[2]
@@ -456,7 +500,12 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
             ta = t + j * dt_att
             na = att_noise(ta, dt_att).tolist() if noisy else _ZERO3
             try:
-                tx, ty, tz = torque_f(qd, x[6:10], x[10:13], dt_att, na, wff)
+                if q_f is None:
+                    tx, ty, tz = torque_f(qd, x[6:10], x[10:13], dt_att, na, wff)
+                else:
+                    q_f, w_f = _attitude_lag_step(q_f, qd, att_lag, dt_att, rx_max, ry_max, rz_max)
+                    wff_f = feedforward_body(x[6:10], _rotate_f(q_f, *w_f), rate_max)
+                    tx, ty, tz = torque_f(q_f, x[6:10], x[10:13], dt_att, na, wff_f)
             except ValueError as e:
                 raise SimulationDiverged(ta, str(e), result(len(rec["t"]))) from None
             tq = (tx, ty, tz)
