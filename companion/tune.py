@@ -35,8 +35,10 @@ Procedure (each step printed; nothing is read from the test scenarios):
 The simulations of steps 3-5 run on Dask distributed (:mod:`companion.cluster`: a local cluster of
 processes, or ``--scheduler``); each study is kept in an Optuna storage (SQLite by default), so an
 interrupted run resumes where it stopped and several machines can work one study through a
-shared storage. Trials are asked in fixed batches and told in trial order, so with one driver the
-result does not depend on the number of workers or on which finished first.
+shared storage. The trials run asynchronously (no batch barrier): ``--in-flight`` of them at a
+time, the next one asked as soon as the oldest in flight is told; they are told in the order they
+were asked, so with one driver the result does not depend on the number of workers or on which
+finished first (:func:`run_stage`).
 """
 from __future__ import annotations
 
@@ -126,8 +128,9 @@ GL_MEMORY = 200        # GL samples of the position FOPID (2 s at 100 Hz)
 POS_OUTPUT_LIMIT = {"paper": 15.0, "z410": 8.0}  # m/s^2 per axis: about what the tilt limit leaves
 POS_INTEGRAL_LIMIT = 5.0  # m/s^2 per axis
 
-#: the default budget: trials per simulated stage, Monte-Carlo conditions per trial, batch
-TRIALS, CONDITIONS, BATCH = 40, 4, 8
+#: the default budget: trials per simulated stage, Monte-Carlo conditions per trial, trials in
+#: flight (asynchronous ask / tell: run_stage), TPE's random start
+TRIALS, CONDITIONS, BATCH, STARTUP = 40, 4, 4, 8
 MC_SEED, SAMPLER_SEED = 1, 0
 STORAGE = "sqlite:///companion-tune.sqlite3"
 ORDER_BOUNDS = (0.05, 1.95)   # lambda, mu of the Monte-Carlo search: inside (0, 2)
@@ -342,24 +345,26 @@ def _digest(obj) -> str:
 
 def _sampler(kind: str, seed: int, batch: int):
     """TPE (the default: Optuna's choice for budgets of tens to hundreds of trials; with the
-    constant liar for the trials in flight) or CMA-ES (for budgets of hundreds and more; its
-    population is the batch, at least 4; it starts at the centre of the box, the log-scale
-    centre for the gains)."""
+    constant liar for the trials in flight; :data:`STARTUP` random trials first) or CMA-ES (for
+    budgets of hundreds and more; its population is twice the trials in flight, at least 8; it
+    starts at the centre of the box, the log-scale centre for the gains)."""
     import optuna
 
     if kind == "cmaes":
-        return optuna.samplers.CmaEsSampler(seed=seed, popsize=max(4, batch))
-    return optuna.samplers.TPESampler(seed=seed, n_startup_trials=max(2, batch),
+        return optuna.samplers.CmaEsSampler(seed=seed, popsize=max(8, 2 * batch))
+    return optuna.samplers.TPESampler(seed=seed, n_startup_trials=STARTUP,
                                       multivariate=True, constant_liar=True)
 
 
 def submit_set(client, conditions: list, position: dict, attitude: dict, loop: dict,
-               effort_weight: float) -> list:
+               effort_weight: float, priority: int = 0) -> list:
     """One gain set on every condition, submitted: the futures of :func:`montecarlo.evaluate`.
     The search (:func:`run_stage`, per trial) and the held-out check (:func:`evaluate_on_set`)
-    both cost a gain set with this and :func:`_summarise`: one cost function."""
+    both cost a gain set with this and :func:`_summarise`: one cost function. ``conditions``:
+    the condition mappings or their futures (``client.scatter``); ``priority``: Dask's (higher
+    first), so that the oldest trial in flight is finished first."""
     return [client.submit(montecarlo.evaluate, c, position, attitude, loop, effort_weight,
-                          pure=False) for c in conditions]
+                          pure=False, priority=priority) for c in conditions]
 
 
 def evaluate_on_set(client, conditions: list, position: dict, attitude: dict, loop: dict,
@@ -404,7 +409,8 @@ def _bar(total: int, desc: str, enabled: bool):
 def run_stage(search: Search, stage: str, space: list[Param], x0: dict, make_spec,
               fixed: dict | None = None, incumbent: dict | None = None) -> dict:
     """One Optuna study: ``make_spec(params)`` -> position spec, evaluated on every condition;
-    ``budget`` completed trials in the study (counting those of earlier or other runs).
+    ``search.trials`` (``search.stage_trials[stage]`` when given) completed trials in the study
+    (counting those of earlier or other runs), ``search.batch`` of them in flight at a time.
     The first trials are ``incumbent`` (the shipped gains' parameters, when given: the best found
     is then never worse than them on this set) and the start point ``x0``; the bounds are widened
     to hold the incumbent where it lies outside them. Returns the best trial's params, spec,
@@ -449,43 +455,61 @@ def run_stage(search: Search, stage: str, space: list[Param], x0: dict, make_spe
                f"{m} conditions each")
     bar = _bar(max(0, budget - done) * m, stage, search.progress)
     workers = set()
+    if done == 0 and not study.trials:
+        for start in starts:
+            study.enqueue_trial({k: float(v) for k, v in start.items()})
+    # the conditions go to the workers once per stage (each task then carries only the gains)
+    conds = search.client.scatter(search.conditions, broadcast=True, hash=False)
+    window = max(1, search.batch)
+    flight: dict[int, tuple] = {}      # trial number -> (trial, its futures), asked in this order
+    results: dict[int, list] = {}
+    order: list[int] = []
+    owner: dict[str, int] = {}
+    ac = as_completed()
+
+    def ask():
+        # the sampler sees every trial told so far and the ones in flight (constant liar)
+        tr = study.ask(dists)
+        fs = submit_set(search.client, conds, make_spec(tr.params), search.attitude, search.loop,
+                        search.effort_weight, priority=-tr.number)
+        flight[tr.number] = (tr, fs)
+        results[tr.number] = []
+        order.append(tr.number)
+        for f in fs:
+            owner[f.key] = tr.number
+            ac.add(f)
+
     try:
-        while done < budget:
-            if done == 0 and not study.trials:
-                for start in starts:
-                    study.enqueue_trial({k: float(v) for k, v in start.items()})
-                k = min(len(starts), budget)   # the starts alone, then the sampler's batches
-            else:
-                k = min(search.batch, budget - done)
-            trials = [study.ask(dists) for _ in range(k)]
-            futures, owner = [], {}
-            try:
-                for tr in trials:
-                    fs = submit_set(search.client, search.conditions, make_spec(tr.params),
-                                    search.attitude, search.loop, search.effort_weight)
-                    futures += fs
-                    owner.update((f.key, tr.number) for f in fs)
-                results: dict[int, list] = {tr.number: [] for tr in trials}
-                for f in as_completed(futures):
-                    results[owner[f.key]].append(f.result())
-                    bar.update(1)
-            except BaseException:
-                for tr in trials:
-                    study.tell(tr, state=optuna.trial.TrialState.FAIL)
-                for f in futures:
-                    f.cancel()
-                raise
-            for tr in trials:            # in trial order: the same result whoever finished first
-                s = _summarise(sorted(results[tr.number], key=lambda r: r["index"]))
+        # asynchronous ask / tell, no batch barrier: ``window`` trials in flight; a trial is
+        # told when it and every trial asked before it are complete, in the order asked, and
+        # the next is asked right after each tell. So the sampler's state at each ask (the
+        # trials told, the trials in flight) does not depend on which worker finished first or
+        # on how many workers there are: one driver gets the same trials with 1 worker or 20.
+        while len(flight) < min(window, budget - done):
+            ask()
+        for f in ac:
+            num = owner.pop(f.key)
+            results[num].append(f.result())
+            bar.update(1)
+            while order and len(results[order[0]]) == m:
+                tr, _ = flight.pop(order.pop(0))
+                s = _summarise(sorted(results.pop(tr.number), key=lambda r: r["index"]))
                 workers.update(s["workers"])
                 for a in ("iae", "effort", "itae", "diverged", "workers"):
                     tr.set_user_attr(a, s[a])
                 study.tell(tr, s["cost"])
-            done = len(complete())
-            if not bar.disable:
-                best = study.best_trial
-                bar.write(f"    {stage}: {done}/{budget} trials, best #{best.number} "
-                          f"cost {best.value:.2f}")
+                done += 1
+                if not bar.disable:
+                    bar.write(f"    {stage}: {done}/{budget} trials, trial #{tr.number} cost "
+                              f"{s['cost']:.2f}")
+                if done + len(flight) < budget:
+                    ask()
+    except BaseException:
+        for tr, fs in flight.values():
+            study.tell(tr, state=optuna.trial.TrialState.FAIL)
+            for f in fs:
+                f.cancel()
+        raise
     finally:
         bar.close()
     best = study.best_trial
@@ -568,27 +592,32 @@ def tune(vehicle_name: str, design: str, search_args: dict, log=print) -> dict:
     def incumbent(name, space):
         return shipped_params(vehicle_name, name, space, search) if search.incumbent else None
 
-    def measured(stage, spec):
+    def measured(stage, futures):
+        from distributed import as_completed
+
         bar = _bar(len(conds), stage, search.progress)
         try:
-            s = evaluate_on_set(search.client, conds, spec, att, loop, search.effort_weight, bar)
+            s = _summarise(_collect(futures, as_completed, bar))
         finally:
             bar.close()
-        log(f"    on the Monte-Carlo set: cost {s['cost']:.3f} (IAE {s['iae']:.3f} m s, "
+        log(f"    {stage} on the Monte-Carlo set: cost {s['cost']:.3f} (IAE {s['iae']:.3f} m s, "
             f"{s['diverged']} of {s['runs']} diverged)")
         return {"stage": stage, "cost": s["cost"], "iae": s["iae"], "effort": s["effort"],
                 "diverged": s["diverged"], "design": "frequency domain (no simulation)"}
 
     if design == "frequency":
+        # the FOPID's simulations run while the driver designs the PID (no barrier between them)
         log("[3] FOPID alone, frequency-domain design:")
         fopid = fopid_spec(*frequency_design(att, vehicle.motor_tau_s, 100.0, True, log), ulim)
         log(f"    {fopid}")
-        prov["fopid"] = measured("fopid", fopid)
+        fopid_runs = submit_set(search.client, conds, fopid, att, loop, search.effort_weight)
         log("[4] PID, the same specs with lambda = mu = 1:")
         kp, ki, kd, _, _ = frequency_design(att, vehicle.motor_tau_s, 100.0, False, log)
         pid = pid_spec(kp, ki, kd, ulim)
         log(f"    {pid}")
-        prov["pid"] = measured("pid", pid)
+        pid_runs = submit_set(search.client, conds, pid, att, loop, search.effort_weight)
+        prov["fopid"] = measured("fopid", fopid_runs)
+        prov["pid"] = measured("pid", pid_runs)
     else:
         log("[3] FOPID alone, Monte-Carlo search:")
         space, x0 = gain_space(att, True)
@@ -628,7 +657,7 @@ def _provenance_lines(found: dict, name: str, argv: list[str]) -> list[str]:
         import optuna
 
         lines.append(f"# Optimiser: Optuna {optuna.__version__}, {found['sampler']} sampler (seed "
-                     f"{found['seed']}, batches of {found['batch']}); study '{p['study']}' in "
+                     f"{found['seed']}, {found['batch']} trials in flight); study '{p['study']}' in "
                      f"{p['storage']}")
         lines.append(f"# Budget: {p['trials']} trials x {mc['n']} Monte-Carlo conditions; best "
                      f"trial #{p['trial']}")
@@ -727,7 +756,13 @@ def _load() -> str:
 def bench(vehicle_name: str, design: str, workers_list: list[int], search_args: dict,
           log=print) -> dict:
     """The same tuning run (fresh SQLite studies) on a local cluster of each worker count: wall
-    time of each, speedup over the first, the machine's load before and after each."""
+    time of each (the cluster's start included), speedup over the first, the machine's load
+    before and after each; and where the time went: the workers' CPU seconds, the share of the
+    tuning's wall time each worker had a simulation running (Dask's task stream: what a barrier
+    or a slow driver costs, whatever the load) and the driver's CPU seconds (the driver process
+    holds the local cluster's scheduler)."""
+    from distributed import get_task_stream
+
     from companion import cluster
 
     rows = []
@@ -736,30 +771,42 @@ def bench(vehicle_name: str, design: str, workers_list: list[int], search_args: 
             args = dict(search_args, storage=f"sqlite:///{tmp}/bench.sqlite3", progress=False)
             before = _load()
             t0 = time.perf_counter()
+            cpu0 = time.process_time()
             with cluster.client(workers=w) as c:
-                found = tune(vehicle_name, design, dict(args, client=c), log=lambda *_: None)
+                t1 = time.perf_counter()
+                with get_task_stream(c) as ts:
+                    found = tune(vehicle_name, design, dict(args, client=c), log=lambda *_: None)
                 wall = time.perf_counter() - t0
+                tune_s = time.perf_counter() - t1
+                driver_cpu = time.process_time() - cpu0
                 # CPU seconds each worker process got: with the wall time, how much of the
                 # machine the workers had (a loaded machine depresses the speedup)
                 cpu = sum(c.run(time.process_time).values())
             after = _load()
+        busy = sum(ss["stop"] - ss["start"] for task in ts.data
+                   for ss in task.get("startstops", ()) if ss.get("action") == "compute")
         fs = found["provenance"]["fopid-splane"]
         rows.append({"workers": w, "wall_s": wall, "load_before": before, "load_after": after,
+                     "cluster_start_s": t1 - t0, "tune_s": tune_s,
+                     "busy_share": busy / (tune_s * w), "driver_cpu_s": driver_cpu,
                      "worker_cpu_s": cpu, "cpu_share": cpu / (wall * w),
                      "best_cost": fs["cost"], "workers_used": len(fs["workers"]),
                      "simulations": sum(p.get("trials", 1) for p in found["provenance"].values())
                      * found["mc"]["n"]})
-        log(f"{w} worker(s): {wall:.1f} s wall, {cpu:.1f} CPU s in the workers ("
-            f"{100 * cpu / (wall * w):.0f} % of {w} core(s)), best S-plane cost {fs['cost']:.4f}, "
-            f"{rows[-1]['workers_used']} worker(s) evaluated")
+        log(f"{w} worker(s): {wall:.1f} s wall ({t1 - t0:.1f} s starting the cluster), {cpu:.1f} "
+            f"CPU s in the workers ({100 * cpu / (wall * w):.0f} % of {w} core(s)), a simulation "
+            f"running {100 * rows[-1]['busy_share']:.0f} % of the time on each, driver {driver_cpu:.1f}"
+            f" CPU s; best S-plane cost {fs['cost']:.4f}, {rows[-1]['workers_used']} worker(s) "
+            "evaluated")
         log(f"    before: {before}")
         log(f"    after:  {after}")
     for r in rows:
         r["speedup"] = rows[0]["wall_s"] / r["wall_s"]
-    log(f"{'workers':>8}{'wall (s)':>10}{'speedup':>9}{'worker CPU (s)':>16}{'CPU share':>11}")
+    log(f"{'workers':>8}{'wall (s)':>10}{'speedup':>9}{'worker CPU (s)':>16}{'CPU share':>11}"
+        f"{'busy':>7}{'driver CPU (s)':>16}")
     for r in rows:
         log(f"{r['workers']:>8}{r['wall_s']:>10.1f}{r['speedup']:>9.2f}{r['worker_cpu_s']:>16.1f}"
-            f"{100 * r['cpu_share']:>10.0f}%")
+            f"{100 * r['cpu_share']:>10.0f}%{100 * r['busy_share']:>6.0f}%{r['driver_cpu_s']:>16.1f}")
     same = len({round(r["best_cost"], 9) for r in rows}) == 1
     log(f"the same best S-plane cost with every worker count: {'yes' if same else 'NO'}")
     return {"bench": "tune", "vehicle": vehicle_name, "design": design,
@@ -822,8 +869,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="Optuna sampler [%(default)s]")
     ap.add_argument("--seed", type=_seed, default=SAMPLER_SEED,
                     help="the sampler's seed [%(default)s]")
-    ap.add_argument("--batch", type=_count, default=BATCH,
-                    help="trials asked at a time (TPE's random start, CMA-ES's population) "
+    ap.add_argument("--in-flight", "--batch", dest="batch", type=_count, default=BATCH,
+                    help="trials in flight at a time (asynchronous ask / tell; part of what "
+                         "defines the study: the result does not depend on the workers) "
                          "[%(default)s]")
     ap.add_argument("--effort-weight", type=_non_negative, default=montecarlo.EFFORT_WEIGHT,
                     help="weight of integral |u|^2 dt in the cost, s^4 [%(default)s]")
