@@ -112,6 +112,14 @@ TRAINING = {
          # a steady wind, so that the search sees what an integral is for (the square wave of
          # the paper disturbance changes sign every 2-5 s and does not reward it)
          "disturbance": "constant-wind", "seed": 102},
+        # tracking without the paper's disturbance (the Monte-Carlo set's steady wind only): what
+        # the vehicle's flights on the plant measure; another radius, speed and phase than the
+        # test spiral's
+        {"trajectory": {"kind": "spiral", "frame": "paper", "center_m": [0.0, 0.0],
+                        "radius_m": 4.0, "omega_rad_s": 0.6, "z0_m": 2.5,
+                        "climb_rate_m_s": 0.15, "phase_deg": 45.0, "duration_s": 30.0,
+                        "yaw": "constant", "yaw_deg": 0.0, "ramp_s": 2.0},
+         "disturbance": "none", "seed": 103},
     ],
 }
 
