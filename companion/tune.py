@@ -139,6 +139,9 @@ POS_INTEGRAL_LIMIT = 5.0  # m/s^2 per axis
 #: the default budget: trials per simulated stage, Monte-Carlo conditions per trial, trials in
 #: flight (asynchronous ask / tell: run_stage), TPE's random start
 TRIALS, CONDITIONS, BATCH, STARTUP = 40, 4, 4, 8
+#: Monte-Carlo conditions per trial by vehicle: two per training run (the conditions take the
+#: runs in turn, so a multiple of their number weighs them alike)
+CONDITIONS_BY_VEHICLE = {"paper": CONDITIONS, "z410": 6}
 MC_SEED, SAMPLER_SEED = 1, 0
 STORAGE = "sqlite:///companion-tune.sqlite3"
 ORDER_BOUNDS = (0.05, 1.95)   # lambda, mu of the Monte-Carlo search: inside (0, 2)
@@ -867,8 +870,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--stage-trials", type=_stage_trials, default={}, metavar="STAGE=N,...",
                     help="another budget for some stages (fopid, pid, splane), e.g. pid=1: only "
                          "the shipped PID (trial 0) [--trials for each]")
-    ap.add_argument("--conditions", type=_count, default=CONDITIONS,
-                    help="Monte-Carlo conditions per trial [%(default)s]")
+    ap.add_argument("--conditions", type=_count, default=None,
+                    help="Monte-Carlo conditions per trial [paper 4, z410 6: two per training run]")
     ap.add_argument("--mc-seed", type=_seed, default=MC_SEED,
                     help="seed of the Monte-Carlo conditions [%(default)s]")
     ap.add_argument("--duration", type=_positive, default=None, metavar="S",
@@ -877,7 +880,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="Optuna sampler [%(default)s]")
     ap.add_argument("--seed", type=_seed, default=SAMPLER_SEED,
                     help="the sampler's seed [%(default)s]")
-    ap.add_argument("--in-flight", "--batch", dest="batch", type=_count, default=BATCH,
+    ap.add_argument("--in-flight", "--batch", dest="batch", type=_count, default=BATCH, metavar="N",
                     help="trials in flight at a time (asynchronous ask / tell; part of what "
                          "defines the study: the result does not depend on the workers) "
                          "[%(default)s]")
@@ -933,6 +936,8 @@ def main(argv=None) -> int:
         print(f"companion tune: {why}", file=sys.stderr)
         return 2
     design = args.design or DESIGN[args.vehicle]
+    if args.conditions is None:
+        args.conditions = CONDITIONS_BY_VEHICLE[args.vehicle]
     search_args = {"storage": args.storage, "sampler": args.sampler, "seed": args.seed,
                    "trials": args.trials, "batch": args.batch, "effort_weight": args.effort_weight,
                    "study_prefix": args.study, "progress": not args.no_progress,
