@@ -770,8 +770,8 @@ def bench(vehicle_name: str, design: str, workers_list: list[int], search_args: 
     time of each (the cluster's start included), speedup over the first, the machine's load
     before and after each; and where the time went: the workers' CPU seconds, the share of the
     tuning's wall time each worker had a simulation running (Dask's task stream: what a barrier
-    or a slow driver costs, whatever the load) and the driver's CPU seconds (the driver process
-    holds the local cluster's scheduler)."""
+    or a slow driver costs, far less tied to the load than the wall time) and the driver's CPU
+    seconds (the driver process holds the local cluster's scheduler)."""
     from distributed import get_task_stream
 
     from companion import cluster
