@@ -15,7 +15,8 @@ service is read from the state, never kept beside it:
   (OFFBOARD; GUIDED on ArduPilot), so a HOLD or LAND that the heartbeat then shows is the vehicle
   leaving OFFBOARD (:attr:`Event.LEFT_OFFBOARD`), and a stop waits for it;
 - :data:`LEVEL`: level attitude at the hover thrust (stale telemetry, a failed step);
-- ``RELEASED``: the vehicle left OFFBOARD for a mode the service asked for, or the pilot took it;
+- ``RELEASED``: the vehicle left OFFBOARD for a mode the service asked for, or the pilot took it,
+  or (levelling before OFFBOARD) the heartbeat shows the HOLD the service then asked for;
   ``STOPPED``: the service stopped its stream (the vehicle may still be in OFFBOARD until the
   autopilot's offboard-loss failsafe acts).
 
@@ -74,6 +75,7 @@ class Event(str, Enum):
     HOLD_HERE = "hold_here"                 # geofence failsafe, or a signal: hold the present position
     GO_LEVEL = "go_level"                   # stale telemetry, or a step that failed: level at hover thrust
     LEFT_OFFBOARD = "left_offboard"         # heartbeat: a mode of the service's that is not offboard (HOLD, LAND)
+    HOLD_SEEN = "hold_seen"                 # heartbeat: the HOLD the service asked for (the hand-over before OFFBOARD)
     TAKEOVER = "takeover"                   # the pilot (or the autopilot) has the vehicle
     STOP = "stop"                           # the service ends its stream (hold done, heartbeat lost, loop dead, the end)
 
@@ -153,6 +155,7 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
 
     (S.LEVEL, E.OFFBOARD_SEEN): S.LEVEL_IN_OFFBOARD,
     (S.LEVEL, E.GO_LEVEL): S.LEVEL,
+    (S.LEVEL, E.HOLD_SEEN): S.RELEASED,
     (S.LEVEL, E.TAKEOVER): S.RELEASED,
     (S.LEVEL, E.STOP): S.STOPPED,
 

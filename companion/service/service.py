@@ -207,6 +207,7 @@ class FlightService(Sequencer, FailsafeActions):
         s.mode, s.heartbeat_rx_s = mode, rx_s
         if prev is None or prev.mode != mode.mode or prev.armed != mode.armed:
             self.event("mode", mode=mode.mode, armed=mode.armed, custom_mode=mode.custom_mode)
+        hold_asked = self._mode_is("HOLD") and mode.mode in self.owner.pending   # before it is taken in
         # who has the vehicle: a mode the service did not set, or a disarm it did not ask for, is
         # the pilot (or the autopilot's own failsafe): stop at once, before anything else runs
         taken = self.owner.on_heartbeat(prev, mode, self.phase.name)
@@ -215,6 +216,9 @@ class FlightService(Sequencer, FailsafeActions):
             return
         # then what the mode means for the flight: in its offboard mode, or left it for ours
         self.machine.fire(Event.OFFBOARD_SEEN if mode.offboard else Event.LEFT_OFFBOARD)
+        if hold_asked:
+            # before OFFBOARD there is no offboard mode to leave: the HOLD asked for is the hand-over
+            self.machine.fire(Event.HOLD_SEEN)
 
     def _on_statustext(self, rx_s: float, f: dict) -> None:
         self.event("statustext", severity=f.get("severity"), text=f.get("text", ""))

@@ -22,6 +22,7 @@ from companion.service import setpoint as sp
 from companion.service.clock import run_virtual
 from companion.service.failsafe import FailsafeConfig
 from companion.service.link import LinkError
+from companion.service.machine import State
 from companion.service.modes import PX4_MAIN_AUTO
 from companion.service.service import (EXIT_FAILSAFE, EXIT_LINK_LOST, EXIT_OK, EXIT_PILOT,
                                        EXIT_REFUSED, FlightService, Phase, ServiceSettings)
@@ -1074,3 +1075,49 @@ async def test_an_arm_that_timed_out_and_did_not_arm_still_stops_the_flight():
     res = await fly(svc, link)
     assert res.exit_code != EXIT_OK and "arm: TIMEOUT" in res.reason
     assert link.sent == []
+
+
+# ---------------------------------------------------------------------- stale before OFFBOARD
+@on_virtual_time
+async def test_stale_telemetry_before_offboard_gets_its_hold_confirmed_and_the_stream_stops():
+    # GIVEN a flight whose position stream stops while the service streams before OFFBOARD (the
+    # vehicle still in the HOLD the take-off left it in)
+    class Events:
+        def __init__(self):
+            self.items = []
+
+        def write(self, kind, **fields):
+            self.items.append((kind, fields))
+
+    class Log:
+        def __init__(self):
+            self.events = Events()
+            self.csv = type("Csv", (), {"write_row": lambda self, row: None})()
+            self.dir = None
+
+    link = FakeLink()
+    cfg = settings(prestream_s=1.0)
+    ctl = RecordingController(cfg.step_s)
+    loop = PositionLoop(ctl, 1.4, 9.81, math.radians(35), 1.0, 30.0)
+    log = Log()
+    svc = FlightService(cfg, link, LineTrajectory(3.0), loop, 1.4, 9.81, log=log,
+                        term_names=("p", "i", "d"))
+
+    def stall(lk, fields):
+        if svc.phase == Phase.PRESTREAM:
+            lk.position_on = False
+
+    link.on_setpoint = stall
+    # WHEN the service flies
+    res = await fly(svc, link)
+    # THEN the stale-telemetry failsafe levels, asks for HOLD, and the HOLD the heartbeat then
+    # shows counts as the hand-over: no "HOLD not confirmed" warning, nothing streamed after it,
+    # exit 3, and OFFBOARD was never asked for
+    assert res.exit_code == EXIT_FAILSAFE, res.reason
+    assert res.failsafes[0]["failsafe"] == "stale_telemetry" and res.failsafes[0]["phase"] == "PRESTREAM"
+    assert (4, 3) in link.modes_asked() and (6, 0) not in link.modes_asked()
+    warnings = [f for kind, f in log.events.items if kind == "warning"]
+    assert not [w for w in warnings if "HOLD" in w.get("what", "")], warnings
+    t_hold = min(t for t, c, p in link.commands if c == 176 and (int(p[1]), int(p[2])) == (4, 3))
+    assert not [t for t, _ in link.sent if t > t_hold + 0.005]
+    assert State.RELEASED in [new for _, _, new in svc.machine.history] and not res.completed
