@@ -35,14 +35,60 @@ def _hover(scenario: dict, seconds: float, seed: int = 0, truth_csv=None):
     return plant, np.array(rows)
 
 
-@pytest.mark.timeout(900)      # 350 s of 1 kHz physics: over the suite's 300 s on a loaded machine
+def _estimator_errors(scenario: dict, steps: list[int], seed: int = 0) -> np.ndarray:
+    """The position error the plant's own estimator adds to the telemetry, at each of ``steps``
+    (physics step counts, rising): the Estimator the plant builds (its config, its seed), advanced
+    at the plant's control ticks (``t_s`` = steps x dt, every ``ctrl_div`` steps, as
+    ``Plant._control_tick`` does) without the physics. Its ``loop`` fusion (px4-sih's) reads only
+    the time, never the vehicle's state: a flying plant adds this same sequence, which
+    ``test_the_plants_estimate_error_is_its_estimator_run_on_its_control_ticks`` checks."""
+    plant = Plant(scenario, seed=seed)
+    est, div, dt = plant.estimator, plant._ctrl_div, plant.dt_s
+    assert est.enabled and not est.ekf2
+    out, k = [], 0
+    for n in steps:
+        while k + div <= n:
+            k += div
+            est.update(k * dt, plant.ctrl_dt_s)
+        out.append(list(est.error_p))
+    plant.close()
+    return np.array(out)
+
+
+def test_the_plants_estimate_error_is_its_estimator_run_on_its_control_ticks():
+    # GIVEN a px4-sih plant that arms, takes off and hovers (the physics, the cascade, telemetry)
+    sc = load_scenario("px4-sih")
+    plant = Plant(sc, seed=2)
+    gcs = mavlink.MAVLink(None, srcSystem=1, srcComponent=195)
+    for cmd, params in ((400, (1, 0, 0, 0, 0, 0, 0)), (22, (0, 0, 0, 0, float("nan"), float("nan"), float("nan")))):
+        plant.feed(gcs.command_long_encode(1, 1, cmd, 0, *params).pack(gcs))
+        plant.step(10)
+    steps, flown, sent = [], [], []
+    for _ in range(int(15.0 / 0.02)):
+        plant.run_for(0.02)
+        plant.take_output()
+        steps.append(plant.steps)
+        flown.append(list(plant.estimator.error_p))
+        sent.append(np.asarray(plant.telemetry._measured()[0]) - np.asarray(plant.x[0:3]))
+    plant.close()
+    # THEN its estimate's error (what telemetry adds to the truth) is, bit for bit, the sequence
+    # of its estimator advanced alone on the same control ticks: the statistics below may be taken
+    # from the estimator alone, at a fraction of the cost of 1 kHz physics
+    assert np.array_equal(np.array(flown), _estimator_errors(sc, steps, seed=2))
+    assert np.allclose(np.array(sent), np.array(flown), atol=1e-9)
+    assert np.abs(np.array(flown)).max() > 0.02
+
+
 def test_the_estimate_wanders_like_ekf2s_in_size_and_character():
-    # GIVEN the px4-sih scenario WHEN it hovers for 70 s, over 5 seeds
+    # GIVEN the px4-sih scenario WHEN it hovers for 70 s, over 5 seeds (the plant's estimate
+    # error, sampled at 50 Hz after the 20 steps of arm and take-off, as _hover samples it)
+    sc = load_scenario("px4-sih")
+    per_row = round(0.02 / Plant(sc).dt_s)
+    steps = [20 + per_row * (r + 1) for r in range(int(70.0 / 0.02))]
+    t = np.array(steps) * Plant(sc).dt_s
     stats = []
     for seed in range(5):
-        _, a = _hover(load_scenario("px4-sih"), 70.0, seed=seed)
-        air = a[a[:, 0] > 10.0]
-        err = air[:, 4:7] - air[:, 1:4]
+        err = _estimator_errors(sc, steps, seed=seed)[t > 10.0]
         stats.append([[err[:, i].std(), correlation_time_s(err[:, i], 0.02), share_above_hz(err[:, i], 0.02)]
                       for i in range(3)])
     med = np.median(np.array(stats), axis=0)
