@@ -261,6 +261,50 @@ def _stalled(csv_path) -> bool | None:
     return bool(abs(cols["position_age_s"][i] - cols["attitude_age_s"][i]) < 0.05)
 
 
+_STREAMS = {"position": "LOCAL_POSITION_NED", "attitude": "ATTITUDE_QUATERNION"}
+
+
+def received(tlog: Path, name: str) -> list[tuple[float, float]]:
+    """(UNIX time the service received it, the plant's stamp ``time_boot_ms`` in s) of every
+    ``name`` message in the flight's tlog, in order of arrival."""
+    from pymavlink import mavutil
+    if not tlog.is_file():
+        return []
+    m = mavutil.mavlink_connection(str(tlog))
+    out = []
+    while (msg := m.recv_match(type=name)) is not None:
+        out.append((float(msg._timestamp), msg.time_boot_ms / 1000.0))
+    return out
+
+
+def stale_sample(log_dir: Path | None, events: list[dict]) -> dict | None:
+    """What the service had last received, on the plant's clock, of the stream its first
+    stale-telemetry failsafe names, and what came next: ``{"stream", "last_plant_s",
+    "next_plant_s", "gap_s"}`` (``gap_s``: the wall time between the two arrivals). Telemetry
+    lost or silenced on the link leaves a hole in the plant's stamps as long as the wait; a
+    stalled plant, or a stalled receiving side (a loaded machine), leaves a wait on the wall clock
+    with consecutive plant stamps (the plant's clock stood, or its messages queued). None: no
+    such failsafe, or no tlog."""
+    fs = next((e for e in events if e.get("event") == "failsafe"
+               and e.get("failsafe") == "stale_telemetry"), None)
+    if fs is None or log_dir is None:
+        return None
+    stream = next((k for k in _STREAMS if k in str(fs.get("detail", ""))), None)
+    if stream is None:
+        return None
+    t_fs = _utc_s(fs["utc"])
+    arrivals = received(log_dir / "flight.tlog", _STREAMS[stream])
+    before = [a for a in arrivals if a[0] <= t_fs]
+    after = [a for a in arrivals if a[0] > t_fs]
+    if not before:
+        return None
+    out = {"stream": stream, "last_plant_s": before[-1][1], "next_plant_s": None, "gap_s": None}
+    if after:
+        out["next_plant_s"] = after[0][1]
+        out["gap_s"] = after[0][0] - before[-1][0]
+    return out
+
+
 def plant_events(rows: list[dict]) -> list[tuple[float, str, str, str]]:
     """(plant time, name, detail, mode) of the plant's events (failsafes, RC takeover, ...)."""
     return [(float(r["t_s"]), r["name"], r["detail"] or "", r["mode"]) for r in rows
@@ -406,6 +450,8 @@ def _row(case: Case, s: dict, truth: Path, info: dict, wall_s: float) -> dict:
         "plant_mode_commanded_after_its_failsafe": _commanded_after_failsafe(events),
         "stalled_at_failsafe": _stalled(csv_path) if first.get("failsafe") == "stale_telemetry"
         else None,
+        "stale_sample": stale_sample(log_dir, ev) if first.get("failsafe") == "stale_telemetry"
+        else None,
         "log_dir": s.get("log_dir"), "wall_s": round(wall_s, 1), **info,
     }
     row["stalled"] = stalled_before_the_fault(case, row)
@@ -415,10 +461,22 @@ def _row(case: Case, s: dict, truth: Path, info: dict, wall_s: float) -> dict:
 
 def stalled_before_the_fault(case: Case, row: dict) -> bool:
     """Did a stalled machine end the flight before the case's fault could? Stale telemetry with
-    both streams stopped together (:func:`_stalled`), in a case that does not expect it (or, the
-    plant killed, before the kill). The service's outcome is then right (level, HOLD), but the
-    case did not run as designed: the row says so instead of holding or not."""
-    if row["failsafe"] != "stale_telemetry" or not row["stalled_at_failsafe"]:
+    both streams stopped together (:func:`_stalled`), or a wait the plant's own stamps do not show
+    (:func:`stale_sample`: the plant or the receiving side stood still), in a case that does not
+    expect it (or, the plant killed, before the kill); in a telemetry-gap case, a failsafe whose
+    last sample was stamped before the gap began. The service's outcome is then right (level,
+    HOLD), but the case did not run as designed: the row says so instead of holding or not."""
+    if row["failsafe"] != "stale_telemetry":
+        return False
+    sample = row.get("stale_sample")
+    if "silence_at_s" in case.link:
+        # a silence stops both streams together too: whether the row's own gap came first is read
+        # on the plant's clock. The gap's failsafe finds the last sample stamped just before the
+        # silence began; a stall's, one stamped more than the age limit (0.2 s) before it
+        return sample is not None and sample["last_plant_s"] < case.link["silence_at_s"] - 0.1
+    machine = sample is not None and sample["gap_s"] is not None and \
+        sample["gap_s"] - (sample["next_plant_s"] - sample["last_plant_s"]) > 0.5 * sample["gap_s"]
+    if not (row["stalled_at_failsafe"] or machine):
         return False
     if case.action == "kill_plant":
         return "t_action_s" not in row

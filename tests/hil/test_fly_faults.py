@@ -27,11 +27,23 @@ def _plant_took_over(row) -> bool:
     return any("offboard lost" in e for e in row["plant_events"])
 
 
-@pytest.mark.timeout(150)
+def _fly(case, tmp_path):
+    """Fly the case; once more, in a fresh directory, if the machine stalled before the case's
+    fault had its turn (bench_faults.stalled_before_the_fault: read from the plant's own clock
+    stamps, not guessed): that flight did not test the case. Returns the row and its directory."""
+    for attempt in range(2):
+        work = tmp_path / f"attempt{attempt}"
+        row = bench_faults.fly_case(case, work)
+        if not row["stalled"]:
+            break
+    return row, work
+
+
+@pytest.mark.timeout(300)
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
 def test_the_spiral_through_a_fault_ends_in_its_expected_outcome(case, tmp_path):
     # GIVEN the plant with the case's fault, WHEN the service flies the spiral through it
-    row = bench_faults.fly_case(case, tmp_path)
+    row, tmp_path = _fly(case, tmp_path)
     # THEN every setpoint the plant received was finite (read from its own truth file) ...
     sps = truth_setpoints(tmp_path / "plant_truth.csv")
     assert all(finite(f) for _, f in sps if f)
@@ -47,8 +59,8 @@ def test_the_spiral_through_a_fault_ends_in_its_expected_outcome(case, tmp_path)
         # case's fault did not get its turn
         assert row["exit_code"] in (bench_faults.EXIT_FAILSAFE, bench_faults.EXIT_PILOT), row
         assert bench_faults.problems(case, row) == []
-        pytest.skip(f"the machine stalled before the fault: {row['failsafes']} in "
-                    f"{row['failsafe_phase']}")
+        pytest.skip(f"the machine stalled before the fault, twice: {row['failsafes']} in "
+                    f"{row['failsafe_phase']} ({row['stale_sample']})")
     if case.or_heartbeat_lost and row["failsafe"] == "heartbeat_lost":
         # three 1 Hz heartbeats lost in a row: setpoints stopped, exit 5; once in OFFBOARD, the
         # plant's offboard-loss failsafe acts
