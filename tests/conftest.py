@@ -4,7 +4,8 @@ The real-time flights (``tests/hil/test_fly_*.py``: MAVSDK against the plant, ea
 process at 1 kHz plus MAVSDK's threads) run one at a time, all in one xdist group
 (``--dist loadgroup``): two flights at once on a 2-core machine starve each other's plant and
 MAVSDK and trip the service's stale-telemetry failsafe (0.2 s), as a loaded machine does. Every
-other test is spread over both workers beside them.
+other test is spread over both workers beside them. A flight test that fails after the machine
+stood its plant or MAVSDK still is flown once more (tests/hil/stall.py says how that is told).
 """
 import pytest
 
@@ -13,3 +14,10 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.nodeid.startswith("tests/hil/test_fly_"):
             item.add_marker(pytest.mark.xdist_group("flights"))
+            if not item.nodeid.startswith("tests/hil/test_fly_faults.py"):   # (it has its own rule)
+                from tests.hil.stall import again_after_a_stall
+                item.obj = again_after_a_stall(item.obj)
+                # room for the second flight
+                mark = item.get_closest_marker("timeout")
+                limit = mark.args[0] if mark is not None and mark.args else config.getini("timeout")
+                item.add_marker(pytest.mark.timeout(2 * float(limit or 300)), append=False)

@@ -82,3 +82,38 @@ def test_telemetry_lost_on_the_link_is_not_a_stall(tmp_path):
     # THEN the row does not call it a stall: the loss case's failsafe stands as its outcome
     assert row["stale_sample"]["gap_s"] == pytest.approx(0.42, abs=1e-3)
     assert not bench_faults.stalled_before_the_fault(LOSS_30, row)
+
+
+# ---------------------------------------------------------------------- the flight tests' re-run
+def test_a_flight_test_is_flown_again_only_after_a_stall(tmp_path):
+    from tests.hil.stall import again_after_a_stall, longest_stall_s
+    stalled, lossy = tmp_path / "stalled", tmp_path / "lossy"
+    for d, arrivals in ((stalled, _steady(10.0, 12.0) + _steady(12.0, 13.0, offset=0.5)),
+                        (lossy, _steady(10.0, 12.0) + _steady(12.4, 13.0))):
+        (d / "flights" / "f").mkdir(parents=True)
+        _log(d / "flights" / "f", arrivals, 12.3)
+    # GIVEN the flight logs of a plant that stood still 0.5 s, and of a link that lost 0.4 s
+    assert longest_stall_s(stalled)[0] == pytest.approx(0.5, abs=1e-3)
+    assert longest_stall_s(lossy)[0] == pytest.approx(0.0, abs=1e-3)
+    calls = []
+
+    def flight_test(tmp_path):
+        calls.append(tmp_path)
+        assert len(calls) > 1, "failed"
+
+    # WHEN a test that fails once runs on each: THEN only the stalled one is flown again, in a
+    # fresh directory, and a second failure would stand
+    with pytest.warns(UserWarning, match="stalled the flight for 0.50 s"):
+        again_after_a_stall(flight_test)(tmp_path=stalled)
+    assert calls[0] == stalled and calls[1].parent == stalled and calls[1].name.startswith("again")
+    assert len(calls) == 2
+    calls.clear()
+    with pytest.raises(AssertionError, match="failed"):
+        again_after_a_stall(flight_test)(tmp_path=lossy)
+    assert calls == [lossy]
+
+    def always_fails(tmp_path):
+        raise AssertionError("still wrong")
+
+    with pytest.warns(UserWarning), pytest.raises(AssertionError, match="still wrong"):
+        again_after_a_stall(always_fails)(tmp_path=stalled)
