@@ -93,8 +93,13 @@ class PlantHandle:
         if self.seed is not None:
             cmd += ["--seed", str(self.seed)]
         env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        # a real-time plant gets a session of its own: Linux shares the CPU between sessions
+        # (autogroups) before nice values count, so the plant, an autopilot's processor of its own
+        # in a flight, is not starved by the suite's workers or other sessions' load beside it
+        # (a lockstep plant runs flat out: it stays in this session, behind the flights)
         self._proc = subprocess.Popen(cmd, cwd=str(REPO), env=env, stdout=subprocess.PIPE,
-                                      stderr=subprocess.PIPE, text=True)
+                                      stderr=subprocess.PIPE, text=True,
+                                      start_new_session=not self.lockstep)
         line = self._proc.stdout.readline()          # "plant ready: ..." (or nothing on failure)
         if not line.startswith("plant ready"):
             self._proc.wait(5)

@@ -66,8 +66,10 @@ def run_cli(args: list[str], timeout_s: float, env: dict | None = None) -> subpr
     e["PYTHONPATH"] = str(REPO)
     if env:
         e.update(env)
+    # its own session: Linux shares the CPU between sessions (autogroups) before nice values
+    # count, so a flight's process gets a share of its own beside the suite's workers
     return subprocess.run([sys.executable, "-m", "companion", *args], cwd=str(REPO), env=e,
-                          capture_output=True, text=True, timeout=timeout_s)
+                          capture_output=True, text=True, timeout=timeout_s, start_new_session=True)
 
 
 def last_json(stdout: str) -> dict:
