@@ -48,14 +48,14 @@ def longest_stall_s(root: Path) -> tuple[float, str]:
 
 
 def again_after_a_stall(test):
-    """Wrap a flight test (it takes ``tmp_path``): fly it once more if it failed on an
-    AssertionError and its flights show a stall over STALL_S."""
+    """Wrap a flight test (it takes ``tmp_path``): fly it once more if it failed (an exception,
+    not a skip) and its flights show a stall over STALL_S."""
     @functools.wraps(test)
     def run(*args, **kwargs):
         tmp_path = kwargs.get("tmp_path")
         try:
             return test(*args, **kwargs)
-        except AssertionError:
+        except Exception:             # an assertion, or a step of the check that found nothing
             if tmp_path is None:
                 raise
             stall, where = longest_stall_s(tmp_path)
