@@ -204,7 +204,15 @@ class Sequencer:
         self.say(f"taking off to {cfg.takeoff_altitude_m:.1f} m")
         takeoff_modes = self.owner.takeoff_modes()
         self.owner.expect(takeoff_modes)
-        await link.takeoff(cfg.takeoff_altitude_m)
+        z_home = self.snap.p[2]
+        try:
+            await link.takeoff(cfg.takeoff_altitude_m)
+        except CommandDenied as exc:
+            # as the arm's: on a lossy link every acknowledgement can be lost while the vehicle
+            # took off (the heartbeat shows TAKEOFF, or it climbs)
+            await self._lost_ack(exc, "taking off", lambda: (
+                self.snap.mode is not None and self.snap.mode.mode == "TAKEOFF")
+                or self.snap.p[2] < z_home - 0.3)
         self._check_abort()
         target_z = self.refs.home[2] - cfg.takeoff_altitude_m
         await self._wait_for("the take-off altitude",
@@ -269,7 +277,18 @@ class Sequencer:
         if self._not_in(self.owner.our_modes, "before OFFBOARD, not in the mode the take-off left it in"):
             raise _Aborted()
         self.machine.fire(Event.ASK_OFFBOARD)
-        result = await self._set_mode("OFFBOARD")
+        try:
+            result = await self._set_mode("OFFBOARD")
+        except NotOurs:
+            raise
+        except LinkError as exc:
+            if "TIMEOUT" not in str(exc) and "no answer" not in str(exc):
+                raise
+            # every acknowledgement lost (a lossy link): the heartbeat below says whether the
+            # vehicle took OFFBOARD, within offboard_confirm_s as always
+            self.event("warning", what="DO_SET_MODE OFFBOARD", error=str(exc),
+                       detail="no acknowledgement; waiting for the heartbeat to show OFFBOARD")
+            result = 0
         if result != 0:
             raise CommandDenied("OFFBOARD", f"MAV_RESULT {result}")
         try:

@@ -1121,3 +1121,71 @@ async def test_stale_telemetry_before_offboard_gets_its_hold_confirmed_and_the_s
     t_hold = min(t for t, c, p in link.commands if c == 176 and (int(p[1]), int(p[2])) == (4, 3))
     assert not [t for t, _ in link.sent if t > t_hold + 0.005]
     assert State.RELEASED in [new for _, _, new in svc.machine.history] and not res.completed
+
+
+# ---------------------------------------------------------------------- lost acknowledgements
+class LostTakeoffAckLink(FakeLink):
+    """The take-off command's every COMMAND_ACK is lost, whether or not the vehicle took off."""
+
+    def __init__(self, obeys: bool):
+        super().__init__()
+        self.obeys = obeys
+
+    async def takeoff(self, altitude_m):
+        from companion.service.link import CommandDenied
+        if self.obeys:
+            await super().takeoff(altitude_m)
+        raise CommandDenied("takeoff", "TIMEOUT")
+
+
+class LostOffboardAckLink(FakeLink):
+    """DO_SET_MODE OFFBOARD's every COMMAND_ACK is lost (MAVSDK: TIMEOUT), obeyed or not."""
+
+    def __init__(self, obeys: bool):
+        super().__init__()
+        self.obeys = obeys
+
+    async def command_long(self, command, params=(), timeout_s=5.0):
+        if command == 176 and int(params[1]) == 6:
+            if self.obeys:
+                await super().command_long(command, params, timeout_s)
+            else:
+                self.commands.append((now(), command, tuple(params)))
+            raise LinkError("command 176: TIMEOUT")
+        return await super().command_long(command, params, timeout_s)
+
+
+@on_virtual_time
+async def test_a_take_off_whose_acknowledgement_was_lost_goes_on_once_the_vehicle_climbs():
+    link = LostTakeoffAckLink(obeys=True)
+    svc, _ = make_service(settings(), link)
+    res = await fly(svc, link)
+    assert res.exit_code == EXIT_OK, res.reason
+    assert res.completed
+
+
+@on_virtual_time
+async def test_a_take_off_that_timed_out_and_did_not_climb_still_stops_the_flight():
+    link = LostTakeoffAckLink(obeys=False)
+    svc, _ = make_service(settings(), link)
+    res = await fly(svc, link)
+    assert res.exit_code != EXIT_OK and "takeoff: TIMEOUT" in res.reason
+    assert link.sent == []
+
+
+@on_virtual_time
+async def test_an_offboard_request_whose_acknowledgement_was_lost_goes_on_once_the_heartbeat_shows_it():
+    link = LostOffboardAckLink(obeys=True)
+    svc, _ = make_service(settings(), link)
+    res = await fly(svc, link)
+    assert res.exit_code == EXIT_OK, res.reason
+    assert res.completed
+
+
+@on_virtual_time
+async def test_an_offboard_request_lost_with_its_acknowledgement_ends_the_flight_unflown():
+    link = LostOffboardAckLink(obeys=False)
+    svc, _ = make_service(settings(), link)
+    res = await fly(svc, link)
+    assert res.exit_code != EXIT_OK and "OFFBOARD" in res.reason
+    assert not res.completed and link.custom_mode != OFFBOARD
