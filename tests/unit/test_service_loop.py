@@ -1007,27 +1007,31 @@ async def test_the_failsafe_kind_comes_from_the_exception_type_never_from_its_wo
     assert (4, 3) in link.modes_asked() and all(all_finite(f) for _, f in link.sent)
 
 
+class CapturedEvents:
+    def __init__(self):
+        self.items = []
+
+    def write(self, kind, **fields):
+        self.items.append((kind, fields))
+
+
+class CapturedLog:
+    """A flight log that keeps the events the service hands it (and drops the rows)."""
+
+    def __init__(self):
+        self.events = CapturedEvents()
+        self.csv = type("Csv", (), {"write_row": lambda self, row: None})()
+        self.dir = None
+
+
 @on_virtual_time
 async def test_a_failsafe_event_keeps_the_logs_clock_stamp_and_names_the_trajectory_time_apart():
     # GIVEN a flight whose events are captured as the service hands them to the event log
-    class Events:
-        def __init__(self):
-            self.items = []
-
-        def write(self, kind, **fields):
-            self.items.append((kind, fields))
-
-    class Log:
-        def __init__(self):
-            self.events = Events()
-            self.csv = type("Csv", (), {"write_row": lambda self, row: None})()
-            self.dir = None
-
     link = FakeLink()
     cfg = settings()
     ctl = RecordingController(cfg.step_s)
     loop = PositionLoop(ctl, 1.4, 9.81, math.radians(35), 1.0, 30.0)
-    log = Log()
+    log = CapturedLog()
     svc = FlightService(cfg, link, LineTrajectory(3.0), loop, 1.4, 9.81, log=log,
                         term_names=("p", "i", "d"))
     once_tracking(svc, link, 0.3, lambda lk: setattr(lk, "position_on", False))
@@ -1082,24 +1086,11 @@ async def test_an_arm_that_timed_out_and_did_not_arm_still_stops_the_flight():
 async def test_stale_telemetry_before_offboard_gets_its_hold_confirmed_and_the_stream_stops():
     # GIVEN a flight whose position stream stops while the service streams before OFFBOARD (the
     # vehicle still in the HOLD the take-off left it in)
-    class Events:
-        def __init__(self):
-            self.items = []
-
-        def write(self, kind, **fields):
-            self.items.append((kind, fields))
-
-    class Log:
-        def __init__(self):
-            self.events = Events()
-            self.csv = type("Csv", (), {"write_row": lambda self, row: None})()
-            self.dir = None
-
     link = FakeLink()
     cfg = settings(prestream_s=1.0)
     ctl = RecordingController(cfg.step_s)
     loop = PositionLoop(ctl, 1.4, 9.81, math.radians(35), 1.0, 30.0)
-    log = Log()
+    log = CapturedLog()
     svc = FlightService(cfg, link, LineTrajectory(3.0), loop, 1.4, 9.81, log=log,
                         term_names=("p", "i", "d"))
 
@@ -1155,37 +1146,30 @@ class LostOffboardAckLink(FakeLink):
         return await super().command_long(command, params, timeout_s)
 
 
+@pytest.mark.parametrize("link_cls", [LostTakeoffAckLink, LostOffboardAckLink],
+                         ids=["take-off", "offboard"])
 @on_virtual_time
-async def test_a_take_off_whose_acknowledgement_was_lost_goes_on_once_the_vehicle_climbs():
-    link = LostTakeoffAckLink(obeys=True)
+async def test_a_command_whose_acknowledgement_was_lost_goes_on_once_the_vehicle_shows_it_obeyed(link_cls):
+    # GIVEN a vehicle that obeys a command whose every acknowledgement is lost (a lossy link)
+    link = link_cls(obeys=True)
     svc, _ = make_service(settings(), link)
+    # WHEN the service flies, THEN what the vehicle shows stands for the lost ACK: it flies
     res = await fly(svc, link)
     assert res.exit_code == EXIT_OK, res.reason
     assert res.completed
 
 
+@pytest.mark.parametrize("link_cls,said", [(LostTakeoffAckLink, "takeoff: TIMEOUT"),
+                                           (LostOffboardAckLink, "OFFBOARD")],
+                         ids=["take-off", "offboard"])
 @on_virtual_time
-async def test_a_take_off_that_timed_out_and_did_not_climb_still_stops_the_flight():
-    link = LostTakeoffAckLink(obeys=False)
+async def test_a_command_lost_with_its_acknowledgement_ends_the_flight_unflown(link_cls, said):
+    # GIVEN a vehicle that neither obeys nor acknowledges
+    link = link_cls(obeys=False)
     svc, _ = make_service(settings(), link)
+    # WHEN the service flies, THEN it does not go on as if it had
     res = await fly(svc, link)
-    assert res.exit_code != EXIT_OK and "takeoff: TIMEOUT" in res.reason
-    assert link.sent == []
-
-
-@on_virtual_time
-async def test_an_offboard_request_whose_acknowledgement_was_lost_goes_on_once_the_heartbeat_shows_it():
-    link = LostOffboardAckLink(obeys=True)
-    svc, _ = make_service(settings(), link)
-    res = await fly(svc, link)
-    assert res.exit_code == EXIT_OK, res.reason
-    assert res.completed
-
-
-@on_virtual_time
-async def test_an_offboard_request_lost_with_its_acknowledgement_ends_the_flight_unflown():
-    link = LostOffboardAckLink(obeys=False)
-    svc, _ = make_service(settings(), link)
-    res = await fly(svc, link)
-    assert res.exit_code != EXIT_OK and "OFFBOARD" in res.reason
+    assert res.exit_code != EXIT_OK and said in res.reason, res.reason
     assert not res.completed and link.custom_mode != OFFBOARD
+    if link_cls is LostTakeoffAckLink:
+        assert link.sent == []             # nothing streamed to a vehicle still on the ground
