@@ -59,7 +59,7 @@ def test_the_spiral_through_a_fault_ends_in_its_expected_outcome(case, tmp_path)
         # case's fault did not get its turn
         assert row["exit_code"] in (bench_faults.EXIT_FAILSAFE, bench_faults.EXIT_PILOT), row
         assert bench_faults.problems(case, row) == []
-        pytest.skip(f"the machine stalled before the fault, twice: {row['failsafes']} in "
+        pytest.skip(f"{case.name}: the machine stalled before the fault, twice: {row['failsafes']} in "
                     f"{row['failsafe_phase']} ({row['stale_sample']})")
     if case.or_heartbeat_lost and row["failsafe"] == "heartbeat_lost":
         # three 1 Hz heartbeats lost in a row: setpoints stopped, exit 5; once in OFFBOARD, the
