@@ -22,6 +22,7 @@ from companion.service import setpoint as sp
 from companion.service.clock import run_virtual
 from companion.service.failsafe import FailsafeConfig
 from companion.service.link import LinkError
+from companion.service.machine import State
 from companion.service.modes import PX4_MAIN_AUTO
 from companion.service.service import (EXIT_FAILSAFE, EXIT_LINK_LOST, EXIT_OK, EXIT_PILOT,
                                        EXIT_REFUSED, FlightService, Phase, ServiceSettings)
@@ -1006,27 +1007,31 @@ async def test_the_failsafe_kind_comes_from_the_exception_type_never_from_its_wo
     assert (4, 3) in link.modes_asked() and all(all_finite(f) for _, f in link.sent)
 
 
+class CapturedEvents:
+    def __init__(self):
+        self.items = []
+
+    def write(self, kind, **fields):
+        self.items.append((kind, fields))
+
+
+class CapturedLog:
+    """A flight log that keeps the events the service hands it (and drops the rows)."""
+
+    def __init__(self):
+        self.events = CapturedEvents()
+        self.csv = type("Csv", (), {"write_row": lambda self, row: None})()
+        self.dir = None
+
+
 @on_virtual_time
 async def test_a_failsafe_event_keeps_the_logs_clock_stamp_and_names_the_trajectory_time_apart():
     # GIVEN a flight whose events are captured as the service hands them to the event log
-    class Events:
-        def __init__(self):
-            self.items = []
-
-        def write(self, kind, **fields):
-            self.items.append((kind, fields))
-
-    class Log:
-        def __init__(self):
-            self.events = Events()
-            self.csv = type("Csv", (), {"write_row": lambda self, row: None})()
-            self.dir = None
-
     link = FakeLink()
     cfg = settings()
     ctl = RecordingController(cfg.step_s)
     loop = PositionLoop(ctl, 1.4, 9.81, math.radians(35), 1.0, 30.0)
-    log = Log()
+    log = CapturedLog()
     svc = FlightService(cfg, link, LineTrajectory(3.0), loop, 1.4, 9.81, log=log,
                         term_names=("p", "i", "d"))
     once_tracking(svc, link, 0.3, lambda lk: setattr(lk, "position_on", False))
@@ -1074,3 +1079,97 @@ async def test_an_arm_that_timed_out_and_did_not_arm_still_stops_the_flight():
     res = await fly(svc, link)
     assert res.exit_code != EXIT_OK and "arm: TIMEOUT" in res.reason
     assert link.sent == []
+
+
+# ---------------------------------------------------------------------- stale before OFFBOARD
+@on_virtual_time
+async def test_stale_telemetry_before_offboard_gets_its_hold_confirmed_and_the_stream_stops():
+    # GIVEN a flight whose position stream stops while the service streams before OFFBOARD (the
+    # vehicle still in the HOLD the take-off left it in)
+    link = FakeLink()
+    cfg = settings(prestream_s=1.0)
+    ctl = RecordingController(cfg.step_s)
+    loop = PositionLoop(ctl, 1.4, 9.81, math.radians(35), 1.0, 30.0)
+    log = CapturedLog()
+    svc = FlightService(cfg, link, LineTrajectory(3.0), loop, 1.4, 9.81, log=log,
+                        term_names=("p", "i", "d"))
+
+    def stall(lk, fields):
+        if svc.phase == Phase.PRESTREAM:
+            lk.position_on = False
+
+    link.on_setpoint = stall
+    # WHEN the service flies
+    res = await fly(svc, link)
+    # THEN the stale-telemetry failsafe levels, asks for HOLD, and the HOLD the heartbeat then
+    # shows counts as the hand-over: no "HOLD not confirmed" warning, nothing streamed after it,
+    # exit 3, and OFFBOARD was never asked for
+    assert res.exit_code == EXIT_FAILSAFE, res.reason
+    assert res.failsafes[0]["failsafe"] == "stale_telemetry" and res.failsafes[0]["phase"] == "PRESTREAM"
+    assert (4, 3) in link.modes_asked() and (6, 0) not in link.modes_asked()
+    warnings = [f for kind, f in log.events.items if kind == "warning"]
+    assert not [w for w in warnings if "HOLD" in w.get("what", "")], warnings
+    t_hold = min(t for t, c, p in link.commands if c == 176 and (int(p[1]), int(p[2])) == (4, 3))
+    assert not [t for t, _ in link.sent if t > t_hold + 0.005]
+    assert State.RELEASED in [new for _, _, new in svc.machine.history] and not res.completed
+
+
+# ---------------------------------------------------------------------- lost acknowledgements
+class LostTakeoffAckLink(FakeLink):
+    """The take-off command's every COMMAND_ACK is lost, whether or not the vehicle took off."""
+
+    def __init__(self, obeys: bool):
+        super().__init__()
+        self.obeys = obeys
+
+    async def takeoff(self, altitude_m):
+        from companion.service.link import CommandDenied
+        if self.obeys:
+            await super().takeoff(altitude_m)
+        raise CommandDenied("takeoff", "TIMEOUT")
+
+
+class LostOffboardAckLink(FakeLink):
+    """DO_SET_MODE OFFBOARD's every COMMAND_ACK is lost (MAVSDK: TIMEOUT), obeyed or not."""
+
+    def __init__(self, obeys: bool):
+        super().__init__()
+        self.obeys = obeys
+
+    async def command_long(self, command, params=(), timeout_s=5.0):
+        if command == 176 and int(params[1]) == 6:
+            if self.obeys:
+                await super().command_long(command, params, timeout_s)
+            else:
+                self.commands.append((now(), command, tuple(params)))
+            raise LinkError("command 176: TIMEOUT")
+        return await super().command_long(command, params, timeout_s)
+
+
+@pytest.mark.parametrize("link_cls", [LostTakeoffAckLink, LostOffboardAckLink],
+                         ids=["take-off", "offboard"])
+@on_virtual_time
+async def test_a_command_whose_acknowledgement_was_lost_goes_on_once_the_vehicle_shows_it_obeyed(link_cls):
+    # GIVEN a vehicle that obeys a command whose every acknowledgement is lost (a lossy link)
+    link = link_cls(obeys=True)
+    svc, _ = make_service(settings(), link)
+    # WHEN the service flies, THEN what the vehicle shows stands for the lost ACK: it flies
+    res = await fly(svc, link)
+    assert res.exit_code == EXIT_OK, res.reason
+    assert res.completed
+
+
+@pytest.mark.parametrize("link_cls,said", [(LostTakeoffAckLink, "takeoff: TIMEOUT"),
+                                           (LostOffboardAckLink, "OFFBOARD")],
+                         ids=["take-off", "offboard"])
+@on_virtual_time
+async def test_a_command_lost_with_its_acknowledgement_ends_the_flight_unflown(link_cls, said):
+    # GIVEN a vehicle that neither obeys nor acknowledges
+    link = link_cls(obeys=False)
+    svc, _ = make_service(settings(), link)
+    # WHEN the service flies, THEN it does not go on as if it had
+    res = await fly(svc, link)
+    assert res.exit_code != EXIT_OK and said in res.reason, res.reason
+    assert not res.completed and link.custom_mode != OFFBOARD
+    if link_cls is LostTakeoffAckLink:
+        assert link.sent == []             # nothing streamed to a vehicle still on the ground
