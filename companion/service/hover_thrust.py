@@ -9,8 +9,15 @@ response, the way PX4's ``mc_hover_thrust_estimator`` does (a one-state extended
     a_up = g * T_up / h - g          (T_up: vertical part of the normalised thrust, h: hover thrust)
 
 so ``H = d a_up / d h = -g T_up / h^2``. Innovations beyond a gate (in standard deviations) are not
-fused; the measurement noise adapts to the innovation, as in PX4. A wrong mass, a wrong
-MPC_THR_HOVER or a sagging battery thus leave no steady altitude error. Pure: time comes in as dt_s.
+fused. As in PX4, the measurement noise is learnt from the residual (after the update, its slow
+mean removed), from every sample, the rejected ones too, and kept within 1-20 m/s^2 (std; PX4
+starts at sqrt(5)): a noise learnt from fused samples alone shrinks until nothing passes the
+gate, and an estimate thrown off by a start-up transient then stays wrong for the whole flight
+(seen on the plant's EKF2 estimate: 0.49 -> 0.31 in the first 50 ms, never recovered). When the
+rejected innovations keep one sign (their signed test ratio, low-passed over 1 s, beyond 0.2) the
+state variance is bumped so that the estimate can move again (PX4's recovery logic). A wrong mass,
+a wrong MPC_THR_HOVER or a sagging battery thus leave no steady altitude error. Pure: time comes
+in as dt_s.
 """
 from __future__ import annotations
 
@@ -29,7 +36,7 @@ class HoverThrustStatus:
 
 class HoverThrustEstimator:
     def __init__(self, hover_thrust_norm: float, *, g: float = 9.80665, init_std: float = 0.1,
-                 process_std_per_s: float = 0.0036, acc_noise_std: float = 0.5,
+                 process_std_per_s: float = 0.0036, acc_noise_std: float = math.sqrt(5.0),
                  gate: float = 3.0, bounds: tuple[float, float] = (0.1, 0.9)):
         if not (bounds[0] <= hover_thrust_norm <= bounds[1]):
             raise ValueError(f"hover thrust {hover_thrust_norm} outside {bounds}")
@@ -38,8 +45,10 @@ class HoverThrustEstimator:
         self.gate = float(gate)
         self._q = float(process_std_per_s) ** 2
         self._r = float(acc_noise_std) ** 2
-        self._r_min = 0.01 ** 2
-        self._r_max = 2.0 ** 2
+        self._r_min = 1.0 ** 2            # PX4: acc_var within [1, 400] (m/s^2)^2
+        self._r_max = 20.0 ** 2
+        self._residual_lpf = 0.0          # the residual's slow mean (PX4: 1 s)
+        self._ratio_lpf = 0.0             # the signed test ratio, low-passed (PX4: 1 s)
         self.h = float(hover_thrust_norm)
         self.p = float(init_std) ** 2
         self.last = HoverThrustStatus(self.h, math.sqrt(self.p), 0.0, 0.0, False)
@@ -59,14 +68,23 @@ class HoverThrustEstimator:
         s = h_jac * self.p * h_jac + self._r
         ratio = innov * innov / (self.gate * self.gate * s)
         fused = ratio <= 1.0 and thrust_up_norm > 0.0
+        residual = innov
         if fused:
             k = self.p * h_jac / s
             self.h = min(max(self.h + k * innov, self.bounds[0]), self.bounds[1])
-            self.p = max((1.0 - k * h_jac) * self.p, 1e-8)
-        # measurement noise follows the innovation (PX4: updateMeasurementNoise), slowly
-        alpha = min(dt_s / 2.0, 1.0)
-        target = innov * innov - h_jac * self.p * h_jac if fused else self._r
-        self._r = min(max((1.0 - alpha) * self._r + alpha * max(target, 0.0), self._r_min), self._r_max)
+            self.p = min(max((1.0 - k * h_jac) * self.p, 1e-10), 1.0)
+            residual = acc_up - self.predicted_acc_up(thrust_up_norm)
+        elif abs(self._ratio_lpf) > 0.2:
+            # rejected for a while, all one way: the hover thrust moved or the estimate diverged
+            self.p = min(self.p + 1e3 * self._q * dt_s, 1.0)
+        a_lpf = dt_s / (1.0 + dt_s)
+        self._residual_lpf += a_lpf * (residual - self._residual_lpf)
+        self._ratio_lpf += a_lpf * (math.copysign(min(ratio, 1.0), innov) - self._ratio_lpf)
+        # measurement noise follows the residual without its mean (PX4: updateMeasurementNoise)
+        alpha = dt_s / (2.0 + dt_s)
+        unbiased = residual - self._residual_lpf
+        target = unbiased * unbiased + h_jac * self.p * h_jac
+        self._r = min(max((1.0 - alpha) * self._r + alpha * target, self._r_min), self._r_max)
         self.last = HoverThrustStatus(self.h, math.sqrt(self.p), innov, ratio, fused)
         return self.last
 

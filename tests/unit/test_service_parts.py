@@ -142,6 +142,42 @@ def test_the_hover_thrust_estimate_converges_from_a_wrong_start(h_true, h0):
     assert est.h == pytest.approx(h_true, rel=0.02)
 
 
+def _hover_flight(est, h_true, seconds, rng, dt=0.01, spike=None):
+    """Feed ``seconds`` of varying thrust about h_true and its noisy upward acceleration; ``spike``
+    (samples, m/s^2) is added to the first samples' acceleration (a take-off transient)."""
+    g = est.g
+    for k in range(int(round(seconds / dt))):
+        thrust = h_true * (1.0 + 0.2 * math.sin(0.7 * k * dt))
+        acc_up = g * thrust / h_true - g + rng.normal(0.0, 0.2)
+        if spike is not None and k < spike[0]:
+            acc_up += spike[1]
+        est.update(thrust, acc_up, dt)
+
+
+def test_the_hover_thrust_estimate_recovers_from_a_take_off_transient():
+    # GIVEN the right hover thrust and a take-off whose first 5 samples read 6 m/s^2 too high
+    # (a jump of the autopilot's velocity estimate; the plant's EKF2 gave one)
+    rng = np.random.default_rng(2)
+    est = HoverThrustEstimator(0.49)
+    # WHEN it then flies 10 s of clean data
+    _hover_flight(est, 0.49, 10.0, rng, spike=(5, 6.0))
+    # THEN the estimate is back at the truth (it once fell to 0.3 and, its learnt noise too small
+    # for any innovation to pass the gate, stayed there for the whole flight)
+    assert est.h == pytest.approx(0.49, rel=0.02)
+
+
+def test_a_confident_but_wrong_hover_thrust_estimate_moves_again():
+    # GIVEN an estimate that converged on 0.31 (a payload dropped, or a bad start)
+    rng = np.random.default_rng(3)
+    est = HoverThrustEstimator(0.31)
+    _hover_flight(est, 0.31, 20.0, rng)
+    assert est.h == pytest.approx(0.31, rel=0.02) and est.last.std < 0.01
+    # WHEN the vehicle really hovers at 0.49 from now on
+    _hover_flight(est, 0.49, 15.0, rng)
+    # THEN the rejected innovations, all one way, reopen the estimate and it comes to the truth
+    assert est.h == pytest.approx(0.49, rel=0.03)
+
+
 def test_the_hover_thrust_estimate_ignores_non_finite_measurements():
     est = HoverThrustEstimator(0.5)
     st = est.update(0.5, math.nan, 0.01)
