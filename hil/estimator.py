@@ -103,12 +103,43 @@ class Estimator:
         self._r_vel = (rv, rv, rv * _VERTICAL_VEL_SCALE ** 2)
         self._q = tuple(float(v) for v in cfg["ekf_process_noise_m2_s3"])
         self._tilt_gain = float(cfg["ekf_tilt_gain_rad_s_m"])
-        self._cov = [[1.0, 0.0, 1.0] for _ in range(3)]
+        # the covariance starts where the sensors hold it (EKF2 has run since boot): a start at an
+        # arbitrary 1 m^2 / 1 m^2/s^2 gave the first GPS velocity samples a gain near 1, a jump of
+        # the velocity estimate at take-off that reads as a 5-7 m/s^2 acceleration
+        self._cov = self._steady_covariance() if self.ekf2 else [[1.0, 0.0, 1.0] for _ in range(3)]
         self._cov_t = [0.0, 0.0, 0.0]
         self._next_gps_vel = 0.0
         self._v_true_prev = None
         self._z = rng.standard_normal(_BLOCK)
         self._zi = 0
+
+    def _steady_covariance(self, span_s: float = 120.0) -> list[list[float]]:
+        """Each axis's (pp, pv, vv) after ``span_s`` of the sensors' schedule (deterministic: the
+        covariance does not depend on the measurements)."""
+        out = []
+        for i in (0, 1, 2):
+            c = [1.0, 0.0, 1.0]
+            period_p, period_v = self._period[i], self._period[0]
+            t, tp, tv, q = 0.0, 0.0, 0.0, self._q[i]
+            while t < span_s:
+                t_next = min(tp, tv)
+                dt = t_next - t
+                pp, pv, vv = c
+                c[:] = (pp + 2.0 * dt * pv + dt * dt * vv + q * dt ** 3 / 3.0,
+                        pv + dt * vv + q * dt * dt / 2.0, vv + q * dt)
+                t = t_next
+                pp, pv, vv = c
+                if tp <= t:
+                    s = pp + self._r_pos[i]
+                    c[:] = (pp - pp * pp / s, pv - pp * pv / s, vv - pv * pv / s)
+                    tp += period_p
+                    pp, pv, vv = c
+                if tv <= t:
+                    s = vv + self._r_vel[i]
+                    c[:] = (pp - pv * pv / s, pv - pv * vv / s, vv - vv * vv / s)
+                    tv += period_v
+            out.append(c)
+        return out
 
     def reset(self) -> None:
         """The estimate restarted at the truth plus the current drift (a fresh EKF at rest)."""

@@ -200,6 +200,29 @@ def test_ekf2_the_filter_covariance_is_ekf2s():
             assert pp > EKF2_VAR_PP[i], pp
 
 
+def test_ekf2_starts_converged_without_a_velocity_jump():
+    # GIVEN the px4-sih-ekf2 estimator (EKF2 has run since boot when the vehicle takes off)
+    from hil.estimator import Estimator
+    cfg = load_scenario("px4-sih-ekf2")["estimator"]
+    est = Estimator(cfg, np.random.default_rng(0))
+    start = [list(c) for c in est._cov]
+    after, _ = _estimator_at_hover({}, seconds=30.0)
+    # THEN its covariance starts where half a minute of the sensors holds it
+    np.testing.assert_allclose(start, after._cov, rtol=0.05)
+    # AND the velocity it reports moves no faster in its first second than later on (a start at
+    # an unconverged covariance jumped it by ~0.1 m/s in 20 ms: 5-7 m/s^2 to whatever
+    # differentiates it, the companion's hover-thrust estimate)
+    for seed in range(3):
+        est = Estimator(cfg, np.random.default_rng(seed))
+        dt, v = 0.004, []
+        for k in range(int(20.0 / dt)):
+            est.update((k + 1) * dt, dt, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+            if k % 5 == 4:
+                v.append(list(est.error_v))
+        step = np.abs(np.diff(np.array(v), axis=0)).max(axis=1)
+        assert step[:50].max() <= 1.5 * step[250:].max(), (seed, step[:50].max(), step[250:].max())
+
+
 def test_ekf2_is_seeded():
     _, a = _estimator_at_hover({}, seconds=15.0, seed=5)
     _, b = _estimator_at_hover({}, seconds=15.0, seed=5)
