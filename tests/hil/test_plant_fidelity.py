@@ -1,16 +1,15 @@
 """`companion fidelity` on the committed slice of the PX4 SITL reference (tests/data/px4-sih/, made
 with `--make-slice` from ../shared/reference/px4-sih/): the plant's px4-sih scenario held to the
-recorded flights with issue 14's thresholds, for the parts that meet them (medians over 5 seeds):
+recorded flights with issue 14's thresholds (medians over 5 seeds), on fidelity's default scenario
+px4-sih-ekf2 (px4-sih with EKF2's structure in its estimator):
 
 - step test, open loop: rise time per attitude axis within 20 %, overshoot within 5 percentage
   points, vertical acceleration per thrust step within 20 %;
 - estimate minus truth: std per axis within 30 %, correlation time within 50 %, under 3 % of the
   variance above 1 Hz;
-- PX4's own position control on the spiral: total IAE within 25 %.
-
-The companion's closed-loop spiral (`--parts spiral`: lockstep, at the recording's clock ratio) is
-not asserted here: its total and vertical IAE are not yet within the issue's thresholds
-(docs/plant.md).
+- PX4's own position control on the spiral: total IAE within 25 %;
+- the companion's closed-loop spiral (lockstep, at the recording's clock ratio): total IAE within
+  20 %, horizontal within 20 %, vertical within 30 % (fidelity's own checks, each named).
 """
 from __future__ import annotations
 
@@ -30,7 +29,7 @@ SLICE = ROOT / "tests" / "data" / "px4-sih"
 @pytest.fixture(scope="module")
 def fidelity():
     proc = subprocess.run([sys.executable, "-m", "companion", "fidelity", str(SLICE), "--parts",
-                           "steps,estimator,native", "--seeds", "5", "--json"],
+                           "steps,estimator,native,spiral", "--seeds", "5", "--json"],
                           cwd=ROOT, capture_output=True, text=True, timeout=1100)
     assert proc.returncode == 0, proc.stderr
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -60,6 +59,12 @@ def test_pxs_own_position_control_on_the_spiral_matches_within_25_percent(fideli
     s = fidelity["native"]
     assert s["recorded"]["total"] > 50.0                       # the slice holds the real flight
     assert abs(s["plant"]["total"] - s["recorded"]["total"]) <= 0.25 * s["recorded"]["total"]
+
+
+def test_the_companions_spiral_matches_px4_sitl_within_the_issues_thresholds(fidelity):
+    checks = fidelity["spiral"]["checks"]
+    for name in ("total_iae_within_20pct", "horizontal_iae_within_20pct", "vertical_iae_within_30pct"):
+        assert checks[name] is True, (name, fidelity["spiral"])
 
 
 def test_a_missing_reference_is_one_line_and_status_2(tmp_path):
