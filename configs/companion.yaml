@@ -60,6 +60,10 @@ outer_loop:                 # options of the outer loop beyond the paper's law (
     accel_blend_s: 0.2      # measured acceleration below 1 / this, the lag model's above
     thrust_tau_s: 0.05      # vertical: the thrust's own lag (motors), not the attitude's
     rate_filter_s: 0.0      # low-pass on the velocity of the error rate (0: none)
+  velocity_blend:           # the error rate made of the tracked position's own rate (companion/core/velocity_blend.py)
+    enabled: false          # --velocity-blend on|off
+    tau_s: 0.3              # below 1 / tau_s the position's rate, above it the telemetry velocity
+    limit_m_s: 1.0          # largest correction (a position reset is a jump, not a rate)
 failsafe:
   position_max_age_s: 0.3   # stale telemetry: older than this -> level at hover thrust, then HOLD
   attitude_max_age_s: 0.2

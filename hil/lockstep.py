@@ -1,7 +1,8 @@
 """Closed-loop lockstep flights: the companion's control step against the plant, on the plant's clock.
 
     python -m hil lockstep --scenario NAME|FILE --trajectory NAME [--seeds N | --seed K]
-        [--rate-hz HZ] [--force-observer on|off] [--lag-compensation on|off] [--config FILE]
+        [--rate-hz HZ] [--force-observer on|off] [--lag-compensation on|off]
+        [--velocity-blend on|off] [--config FILE]
         [--controller NAME] [--duration S] [--latency-ms MS] [--settle-s S] [--json]
 
 A measuring tool for the outer loop (issue 9), not a flight: no MAVSDK, no flight sequence, no
@@ -20,7 +21,16 @@ numbers. What is the same as ``companion fly``:
   :class:`companion.service.telemetry.Telemetry`, each message ``--latency-ms`` after the plant
   sent it; the age of the position message goes to the step;
 - the setpoints are SET_ATTITUDE_TARGET messages packed with pymavlink and fed to the plant, which
-  is armed and put in its offboard mode (PX4 OFFBOARD, ArduPilot GUIDED) first.
+  is armed and put in its offboard mode (PX4 OFFBOARD, ArduPilot GUIDED) first;
+- each command (the stream rates, the arm, the mode) is sent as MAVSDK sends it: again after
+  :data:`COMMAND_TIMEOUT_S` without its COMMAND_ACK, at most :data:`COMMAND_RETRIES` times (the
+  ``confirmation`` field counting), so that a lossy link (the scenario's ``link``, both ways) can
+  delay the offboard mode but not leave it unasked; a refused one is asked anew with its retries
+  (OFFBOARD asked before any setpoint got through: the service streams ``flight.prestream_s`` of
+  them first, so its first request is not refused so). The start point is held ``--settle-s``; if the
+  heartbeat has not shown the vehicle armed in its offboard mode by then, the hold goes on until it
+  does (at most :data:`MODE_WAIT_S`) and then ``--settle-s`` more, as the service starts the
+  trajectory only once the heartbeat shows OFFBOARD.
 
 The vehicle starts at the trajectory's first point, in the air and at rest (:func:`hil.openloop.place`),
 and holds it for ``--settle-s`` (the autopilot's estimate settles) before the trajectory, which
@@ -40,6 +50,13 @@ import numpy as np
 
 from companion.config import ConfigError
 
+#: MAVSDK's command timeout and retries (a command is sent at most 1 + COMMAND_RETRIES times)
+COMMAND_TIMEOUT_S = 0.5
+COMMAND_RETRIES = 3
+#: the longest the start point is held for the offboard mode to show in the heartbeat
+MODE_WAIT_S = 10.0
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="companion plant lockstep",
                                 description="closed-loop lockstep flight (a measuring tool for the outer loop)")
@@ -51,6 +68,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--rate-hz", type=float, default=None, help="control rate [companion.yaml: rates.control_hz]")
     p.add_argument("--force-observer", choices=("on", "off"), default=None)
     p.add_argument("--lag-compensation", choices=("on", "off"), default=None)
+    p.add_argument("--velocity-blend", choices=("on", "off"), default=None)
     p.add_argument("--config", default=None, help="companion settings file [configs/companion.yaml]")
     p.add_argument("--controller", default=None, help="gain preset [companion.yaml: controller]")
     p.add_argument("--duration", type=float, default=None, help="seconds of trajectory (default: all of it)")
@@ -80,7 +98,8 @@ def _flight_args(a):
     argv = ["--log-dir", "/dev/null", "--scenario", a.scenario]
     for flag, value in (("--trajectory", a.trajectory), ("--rate-hz", a.rate_hz), ("--config", a.config),
                         ("--controller", a.controller), ("--force-observer", a.force_observer),
-                        ("--lag-compensation", a.lag_compensation)):
+                        ("--lag-compensation", a.lag_compensation),
+                        ("--velocity-blend", a.velocity_blend)):
         if value is not None:
             argv += [flag, str(value)]
     fly = cli_fly.add_parser(sub)
@@ -115,9 +134,11 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
     cfg, veh, traj = pr.cfg, pr.setup.vehicle, pr.setup.trajectory
     lag = cfg.lag_compensation
     observer = cfg.force_observer
+    blend = cfg.velocity_blend
     control = ControlStep(pr.loop_ctl, veh.mass_kg, veh.g, cfg.limits, inner_loop=cfg.inner_loop,
                           attitude_loop=pr.att_loop, lag=lag,
-                          force_observer=observer.build(veh.g) if observer else None)
+                          force_observer=observer.build(veh.g) if observer else None,
+                          velocity_blend=blend.build() if blend else None)
     control.reset()
     plant = Plant(scenario, seed=seed)
     try:
@@ -142,8 +163,35 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
         rx = mavlink.MAVLink(None)
         rx.robust_parsing = True
 
+        commands: list[list] = []   # [command, params, sends, next send, first send (plant s)]
+        retries = 0
+
         def command(cmd, *params):
-            plant.feed(gcs.command_long_encode(1, 1, cmd, 0, *params, *([0.0] * (7 - len(params)))).pack(gcs))
+            params = (*params, *([0.0] * (7 - len(params))))
+            plant.feed(gcs.command_long_encode(1, 1, cmd, 0, *params).pack(gcs))
+            commands.append([cmd, params, 1, plant.t_s + COMMAND_TIMEOUT_S, plant.t_s])
+
+        def acknowledged(cmd, result):  # the oldest command of that id waiting for it
+            for c in commands:
+                if c[0] == cmd:
+                    if result != mavlink.MAV_RESULT_ACCEPTED and plant.t_s - c[4] < MODE_WAIT_S:
+                        c[2], c[3] = 0, plant.t_s   # refused (no stream yet): asked anew
+                    else:
+                        commands.remove(c)
+                    return
+
+        def resend_due():
+            nonlocal retries
+            for c in list(commands):
+                if plant.t_s + 1e-9 < c[3]:
+                    continue
+                if c[2] > COMMAND_RETRIES:          # given up (MAVSDK reports a timeout)
+                    commands.remove(c)
+                    continue
+                plant.feed(gcs.command_long_encode(1, 1, c[0], c[2], *c[1]).pack(gcs))
+                retries += c[2] > 0
+                c[2] += 1
+                c[3] = plant.t_s + COMMAND_TIMEOUT_S
 
         # the streams the service asks for, at its rates; the ones it does not read are stopped
         # (a lockstep run decodes every packet: fewer is faster, and nothing here reads them)
@@ -188,9 +236,29 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
         step = 0
         last_hb = None
         rows_t, rows_ref, rows_est, rows_true, rows_qc, rows_qm = [], [], [], [], [], []
-        for k in range(-n_settle, n):
-            t = k * dt_c
-            target = (k + n_settle) * steps_per
+
+        def in_mode(hb):
+            return (hb is not None and bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                    and ((int(hb.custom_mode) >> 16 & 0xFF) == 6 if autopilot == "px4"
+                         else int(hb.custom_mode) == 4))
+
+        k = -n_settle
+        wait_max = int(round(MODE_WAIT_S / dt_c)) if n_settle > 0 else 0
+        waited, resettle = 0, False
+        i = -1                          # the control steps so far
+        while k < n:
+            i += 1
+            if k == 0 and waited < wait_max and not in_mode(last_hb):
+                waited += 1             # the mode not shown yet: hold on, then settle again
+                resettle = True
+                j = -1
+            else:
+                if k == 0 and resettle:
+                    resettle, k = False, -n_settle
+                j = k
+                k += 1
+            t = j * dt_c
+            target = i * steps_per
             while step < target:
                 plant.step(1)
                 step += 1
@@ -206,11 +274,15 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
                         tele.on_attitude(rx_s, msg.to_dict())
                     elif mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
                         last_hb = msg
+                    elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
+                        acknowledged(msg.command, msg.result)
+                if commands:
+                    resend_due()
             now = step / hz
             age = now - snap.position_rx_s if snap.position_rx_s is not None else math.nan
             # settling: the start point held (as the service's transition ends there, its t
             # negative), then the trajectory; the metrics are of the trajectory only
-            ref = (reference(t, lag is not None) if k >= 0 else
+            ref = (reference(t, lag is not None) if j >= 0 else
                    Reference(p0, zero, zero, yaw0, t, zero if lag is not None else None))
             setp, _info = control.compute(snap, ref, hover.h, dt_c, age, observe=True)
             send(setp)
@@ -219,7 +291,7 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
                 r33 = float(quat.to_rotation_matrix(quat.qnormalize(snap.q))[2, 2])
                 thr_up = thr_filter.update(thr_lag.update(setp.thrust_norm * r33, dt_c), dt_c)
                 hover.update(thr_up, snap.acc_up, dt_c)
-            if k < 0:
+            if j < 0:
                 continue
             rows_t.append(t)
             rows_ref.append(reference(t, False).p)
@@ -250,8 +322,10 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
             "rate_hz": round(1.0 / dt_c, 6), "duration_s": round(float(ts[-1]), 6),
             "latency_ms": round(latency_s * 1e3, 6), "settle_s": round(n_settle * dt_c, 6),
             "force_observer": observer is not None, "lag_compensation": lag is not None,
+            "velocity_blend": blend is not None,
             "hover_thrust_end": round(hover.h, 4), "mode_end": mode,
             "flew": bool(mode and mode["armed"] and mode["offboard"]),
+            "command_retries": retries, "mode_wait_s": round(waited * dt_c, 6),
             "estimate": block(m_est), "truth": block(m_true),
             "attitude_error_deg": {"p50": round(float(np.percentile(att, 50)), 3),
                                    "p95": round(float(np.percentile(att, 95)), 3)}}
@@ -318,9 +392,10 @@ def main(argv: list[str] | None = None) -> int:
     head = runs[0]
     out = {k: head[k] for k in ("scenario", "autopilot", "trajectory", "controller", "rate_hz",
                                 "duration_s", "latency_ms", "settle_s", "force_observer",
-                                "lag_compensation")}
+                                "lag_compensation", "velocity_blend")}
     out["runs"] = [{k: r[k] for k in ("seed", "flew", "estimate", "truth", "attitude_error_deg",
-                                      "hover_thrust_end", "mode_end")} for r in runs]
+                                      "hover_thrust_end", "mode_end", "command_retries",
+                                      "mode_wait_s")} for r in runs]
     if len(runs) > 1:
         out["median"] = medians(runs)
         if not a.json:
@@ -329,7 +404,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(out))
     else:
         print(f"force observer {'on' if head['force_observer'] else 'off'}, lag compensation "
-              f"{'on' if head['lag_compensation'] else 'off'} ({head['scenario']}, {head['trajectory']}, "
+              f"{'on' if head['lag_compensation'] else 'off'}, velocity blend "
+              f"{'on' if head['velocity_blend'] else 'off'} ({head['scenario']}, {head['trajectory']}, "
               f"{head['rate_hz']:g} Hz, latency {head['latency_ms']:g} ms)")
     bad = [r["seed"] for r in runs if not r["flew"]]
     if bad:        # the autopilot did not fly the stream to the end: the numbers measure nothing

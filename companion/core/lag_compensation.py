@@ -35,8 +35,12 @@ and gives the outer loop three corrections, each switchable:
    ``G_2(h) = h^2 / 2 - tau h + tau^2 (1 - exp(-h / tau))``
 
    exact for a constant acceleration (``a_c = a_m``). The reference is taken to the same
-   instant, ``p_r + v_r h + a_r h^2 / 2 + j_r h^3 / 6``, ``v_r + a_r h + j_r h^2 / 2`` (the error
-   is the one the setpoint will meet, not the present one plus the distance flown meanwhile).
+   instant, ``h_r = h - age = delay_s + horizon_tau * tau`` after the step's time (the
+   reference is the step's, the state ``age`` older): ``p_r + v_r h_r + a_r h_r^2 / 2 + j_r
+   h_r^3 / 6``, ``v_r + a_r h_r + j_r h_r^2 / 2`` (the error is the one the setpoint will meet,
+   not the present one plus the distance flown meanwhile). Taking the reference ``h`` ahead as
+   well, as this module first did, counted the age twice: the loop then drove the state of
+   ``age`` ago to the reference of now, and the vehicle ran ``v age`` ahead of the reference.
    ``a_0`` is a complementary estimate: the
    lag model's acceleration at high frequency, the measured one (the derivative of the telemetry
    velocity) at low frequency, ``a_0 = (1 - F) a_m + s F v`` with ``F = 1 / (1 + T_b s)``
@@ -44,8 +48,8 @@ and gives the outer loop three corrections, each switchable:
    wind) still shows in ``a_0`` after ``T_b``.
 3. **Lead** on the feed-forward: ``a_ref + tau j_ref`` (``j_ref`` the trajectory's jerk), the
    inverse of the lag to first order, so that the acceleration realised is ``a_ref``. With the
-   prediction the feed-forward is the reference's at the horizon, ``a_ref + h j_ref`` (the same
-   lead, with the telemetry age and ``delay_s`` in it); ``lead`` off keeps ``a_ref``.
+   prediction the feed-forward is the reference's at its horizon, ``a_ref + h_r j_ref`` (the same
+   lead, with ``delay_s`` in it); ``lead`` off keeps ``a_ref``.
 
 Optionally (``rate_filter_s > 0``) the velocity the error rate is made of is low-passed (first
 order), for the jitter the S-plane term and the derivative make of a noisy velocity.
@@ -196,7 +200,8 @@ class LagCompensation:
     :meth:`predict` (the state the controller is to see), :meth:`reference` (the reference at
     the same instant, and the lead), then
     :meth:`commanded` with the acceleration asked for and the attitude sent.
-    ``horizon_s``, ``tau_s`` and ``lead_f`` are the last step's values (the flight log's)."""
+    ``horizon_s`` (the state's), ``horizon_ref_s`` (the reference's: ``horizon_s`` less the
+    telemetry age), ``tau_s`` and ``lead_f`` are the last step's values (the flight log's)."""
 
     def __init__(self, tau_s: float, *, identify: bool = False, predict: bool = True,
                  lead: bool = True, tau_min_s: float = 0.05, tau_max_s: float = 0.6,
@@ -232,6 +237,7 @@ class LagCompensation:
         self._q_cmd = None                  # the last commanded attitude
         self.horizon_s = 0.0              # horizontal axes' horizon (the vertical: horizon_z_s)
         self.horizon_z_s = 0.0
+        self.horizon_ref_s = self.horizon_ref_z_s = 0.0   # the reference's (less the age)
         self.lead_f = (0.0, 0.0, 0.0)
 
     @property
@@ -272,14 +278,16 @@ class LagCompensation:
                 vf[i] += kf * (v[i] - vf[i])
             v = (vf[0], vf[1], vf[2])
         if not self.predict_on:
-            self.horizon_s = self.horizon_z_s = 0.0
+            self.horizon_s = self.horizon_z_s = self.horizon_ref_s = self.horizon_ref_z_s = 0.0
             return p, v
         # nan compares False: 0; beyond MAX_AGE_S (stale: the failsafe's business) no further
         age = min(age_s, MAX_AGE_S) if age_s > 0.0 else 0.0
         tau, tau_z = self.tau_s, self.thrust_tau_s
-        h = age + self.delay_s + self.horizon_tau * tau
-        hz = age + self.delay_s + self.horizon_tau * tau_z
+        hr = self.delay_s + self.horizon_tau * tau
+        hrz = self.delay_s + self.horizon_tau * tau_z
+        h, hz = age + hr, age + hrz
         self.horizon_s, self.horizon_z_s = h, hz
+        self.horizon_ref_s, self.horizon_ref_z_s = hr, hrz
         ac = self._ac
         gap = (ac[0] - am[0], ac[1] - am[1], ac[2] - am[2])
         (px, py, _), (vx, vy, _) = predict_state(p, v, a0, gap, h, tau)
@@ -289,10 +297,12 @@ class LagCompensation:
     def reference(self, p_ref, v_ref, a_ref, jerk):
         """The reference the controller is to track, ``(p, v, a)`` (3-tuples; ``jerk`` None:
         taken as 0): with ``predict``, at the horizon of the last :meth:`predict` (the
-        acceleration only with ``lead``); else ``a_ref + tau j`` with ``lead``."""
+        acceleration only with ``lead``): the state's horizon less the telemetry age, since the
+        reference is the step's own and the state ``age`` older; else ``a_ref + tau j`` with
+        ``lead``."""
         j = jerk if jerk is not None else (0.0, 0.0, 0.0)
         if self.predict_on:
-            h, hz = self.horizon_s, self.horizon_z_s
+            h, hz = self.horizon_ref_s, self.horizon_ref_z_s
             h2, h3 = 0.5 * h * h, h * h * h / 6.0
             hz2, hz3 = 0.5 * hz * hz, hz * hz * hz / 6.0
             p_ref = (p_ref[0] + v_ref[0] * h + a_ref[0] * h2 + j[0] * h3,

@@ -351,7 +351,9 @@ def build(rec: Recording, controller: str | None = None, config_file: str | None
                               duration_s=meta.get("duration_s"), inner_loop=meta.get("inner_loop"),
                               rate_hz=None if config_file is not None else meta.get("control_rate_hz"),
                               file=file, force_observer_override=None if "force_observer" not in meta
-                              else "off" if meta["force_observer"] is None else "on")
+                              else "off" if meta["force_observer"] is None else "on",
+                              velocity_blend_override=None if "velocity_blend" not in meta
+                              else "off" if meta["velocity_blend"] is None else "on")
     cfg.origin = data["origin"]
     cfg.setpoints = meta.get("setpoints") or "attitude"
     cfg.attempt_marker = None

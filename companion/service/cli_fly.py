@@ -77,6 +77,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--force-observer", choices=("on", "off"), default=None,
                    help="feed forward the estimated unmodelled force (drag, wind, mass) "
                         "[companion.yaml: outer_loop.force_observer.enabled]")
+    p.add_argument("--velocity-blend", choices=("on", "off"), default=None,
+                   help="make the error rate of the position's own rate below 1 / tau_s "
+                        "[companion.yaml: outer_loop.velocity_blend.enabled]")
     p.add_argument("--json", action="store_true",
                    help="the last line of stdout is the summary as one JSON object")
     p.add_argument("--attempt-marker", default=None, metavar="FILE",
@@ -234,7 +237,8 @@ def prepare(args) -> Prepared:
     cfg = st.service_settings(data, connect_url=setup.connect_url or "udpin://127.0.0.1:0",
                               duration_s=args.duration, inner_loop=args.inner_loop,
                               rate_hz=args.rate_hz, file=setup.settings_file,
-                              force_observer_override=getattr(args, "force_observer", None))
+                              force_observer_override=getattr(args, "force_observer", None),
+                              velocity_blend_override=getattr(args, "velocity_blend", None))
     cfg.origin = data["origin"]
     cfg.setpoints = getattr(args, "setpoints", "attitude") or "attitude"
     cfg.attempt_marker = attempt_marker_path(args)
@@ -338,12 +342,14 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
     plant = None
     started = time.time()
     observer = cfg.force_observer.as_dict() if cfg.force_observer else None    # on: its parameters
+    blend = cfg.velocity_blend.as_dict() if cfg.velocity_blend else None
     meta = {"trajectory": setup.trajectory_name, "controller": setup.controller_name,
             "vehicle": setup.vehicle_name, "settings_file": setup.settings_file,
             "settings": data, "simulated": simulated, "connect": setup.connect_url,
             "scenario": setup.scenario if simulated else None, "inner_loop": cfg.inner_loop,
             "setpoints": cfg.setpoints, "control_rate_hz": cfg.control_rate_hz,
-            "force_observer": observer, "duration_s": args.duration, "start_utc": log.dir.name,
+            "force_observer": observer, "velocity_blend": blend, "duration_s": args.duration,
+            "start_utc": log.dir.name,
             "python": sys.version.split()[0], "seed": None,
             "seed_note": "the service draws no random numbers; the bundled plant's seed is its "
                          "scenario's (plant_truth.csv, first row)"}
@@ -399,7 +405,7 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
                "connect": cfg.connect_url, "vehicle": setup.vehicle_name,
                "inner_loop": cfg.inner_loop, "setpoints": cfg.setpoints,
                "lag_compensation": lag is not None, "lag_tau_s": lag.tau_s if lag else None,
-               "force_observer": observer,
+               "force_observer": observer, "velocity_blend": blend,
                "wall_s": round(time.time() - started, 2), "process": process}
     log.write_json("summary.json", summary)
     return summary

@@ -70,6 +70,8 @@ class ServiceSettings:
     lag_compensation: object | None = None
     # outer_loop.force_observer (companion.core.force_observer.ForceObserverConfig); None: off
     force_observer: object | None = None
+    # outer_loop.velocity_blend (companion.core.velocity_blend.VelocityBlendConfig); None: off
+    velocity_blend: object | None = None
 
     @property
     def step_s(self) -> float:

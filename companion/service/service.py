@@ -85,10 +85,12 @@ class FlightService(Sequencer, FailsafeActions):
         self.term_names = term_names
         lag = settings.lag_compensation
         observer = settings.force_observer
+        blend = settings.velocity_blend
         self.control = ControlStep(position_loop, mass_kg, g, settings.limits,
                                    setpoints=settings.setpoints, inner_loop=settings.inner_loop,
                                    attitude_loop=attitude_loop, lag=lag,
-                                   force_observer=observer.build(g) if observer else None)
+                                   force_observer=observer.build(g) if observer else None,
+                                   velocity_blend=blend.build() if blend else None)
         self.telemetry = Telemetry(settings.hover_filter_tau_s)
         self.refs = FlightReference(trajectory, settings.step_s, settings.duration_s, settings.origin)
         self.refs.with_jerk = lag is not None

@@ -131,6 +131,16 @@ SCHEMA: dict = {
                                   "alone corrects the vertical"),
         },
         "lag_compensation": LAG_COMPENSATION,
+        "velocity_blend": {
+            "enabled": Field(bool, default=False,
+                             doc="make the error rate of the velocity plus the low-passed rate of "
+                                 "the position over it (companion.core.velocity_blend); "
+                                 "--velocity-blend overrides"),
+            "tau_s": Field(float, min=0.02, max=10.0, default=0.3,
+                           doc="below 1 / this the position's rate, above it the velocity"),
+            "limit_m_s": Field(float, min=0.0, max=5.0, default=1.0,
+                               doc="largest norm of the blend's correction"),
+        },
     },
     "failsafe": {
         "position_max_age_s": Field(float, min=0.02, max=5.0, default=0.3),
@@ -178,9 +188,25 @@ def force_observer(data: dict, override: str | None = None):
     return ForceObserverConfig(**fo) if on else None
 
 
+def velocity_blend(data: dict, override: str | None = None):
+    """The velocity blend's settings (``VelocityBlendConfig``) if it is on, else None;
+    ``override`` ("on" / "off", ``--velocity-blend``) beats ``enabled``. Settings without the
+    section (a flight recorded before it existed) have none."""
+    from companion.core.velocity_blend import VelocityBlendConfig
+
+    vb = data.get("outer_loop", {}).get("velocity_blend")
+    if vb is None:
+        return VelocityBlendConfig() if override == "on" else None
+    vb = dict(vb)
+    enabled = vb.pop("enabled")
+    on = enabled if override is None else override == "on"
+    return VelocityBlendConfig(**vb) if on else None
+
+
 def service_settings(data: dict, *, connect_url: str, duration_s: float | None = None,
                      inner_loop: str | None = None, rate_hz: float | None = None,
-                     file: str = "companion.yaml", force_observer_override: str | None = None):
+                     file: str = "companion.yaml", force_observer_override: str | None = None,
+                     velocity_blend_override: str | None = None):
     """ServiceSettings (SI) from a checked mapping, with command-line overrides."""
     from companion.service.service import ServiceSettings
 
@@ -216,6 +242,7 @@ def service_settings(data: dict, *, connect_url: str, duration_s: float | None =
         estimate_timeout_s=fl["estimate_timeout_s"],
         duration_s=duration_s,
         force_observer=force_observer(data, force_observer_override),
+        velocity_blend=velocity_blend(data, velocity_blend_override),
     )
 
 

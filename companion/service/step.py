@@ -19,6 +19,10 @@ service calls and that ``companion bench step`` and ``companion replay`` are to 
 5. the setpoint gates (:mod:`companion.service.setpoint`): finite, tilt and thrust (and rate)
    limits, always on.
 
+With ``velocity_blend`` (a :class:`companion.core.velocity_blend.VelocityBlend`,
+``outer_loop.velocity_blend``), 2's error rate is made of the telemetry velocity plus the low-passed
+residual of the position's own rate over it (the force observer keeps the telemetry velocity).
+
 With ``lag`` (a :class:`companion.core.lag_compensation.LagCompensation`), 2 sees the state
 predicted to when the setpoint takes effect and the feed-forward led by ``tau`` times the
 reference's jerk, and the lag model is told what was commanded (without it, the step is the same
@@ -72,6 +76,7 @@ class StepInfo:
     lag: tuple = (math.nan,) * 5             # horizon_s, tau_s, lead x, y, z (m/s^2)
     force_f: tuple = (math.nan,) * 3         # the force observer's estimate fed (m/s^2 NED), or nan
     observer_state: int = 0                  # OBSERVER_OFF / _ACTIVE / _FROZEN
+    blend_r: tuple = (math.nan,) * 3         # the velocity blend's residual added (m/s NED), or nan
 
     @property
     def q_d(self) -> np.ndarray | None:
@@ -99,6 +104,11 @@ def _finite(*arrays) -> bool:
     return True
 
 
+def _plus(v, r):
+    """``v + r`` for two 3-sequences of floats, as a tuple."""
+    return (v[0] + r[0], v[1] + r[1], v[2] + r[2])
+
+
 def _floats(a):
     """An array's components as a list of floats (a sequence as it is)."""
     return a.tolist() if type(a) is np.ndarray else a
@@ -110,7 +120,7 @@ class ControlStep:
 
     def __init__(self, position_loop, mass_kg: float, g: float, limits: sp.Limits, *,
                  setpoints: str = "attitude", inner_loop: str = "autopilot", attitude_loop=None,
-                 lag=None, force_observer=None):
+                 lag=None, force_observer=None, velocity_blend=None):
         self.position_loop = position_loop
         self.attitude_loop = attitude_loop
         self.mass_kg = float(mass_kg)
@@ -122,6 +132,8 @@ class ControlStep:
         self.observer = force_observer          # companion.core.force_observer.ForceObserver or None
         self._sent = (math.nan, False)          # (thrust_norm, a limit acted) of the last step
         self._position_count = -1               # the telemetry sample the observer last saw
+        self.blend = velocity_blend             # companion.core.velocity_blend.VelocityBlend or None
+        self._blend_count = -1                  # the telemetry sample the blend last saw
 
     def reset(self) -> None:
         """Fresh controller memories (the stream starts)."""
@@ -131,6 +143,12 @@ class ControlStep:
         if self.attitude_loop is not None:
             self.attitude_loop.reset()
         self._reset_observer()
+        self._reset_blend()
+
+    def _reset_blend(self) -> None:
+        if self.blend is not None:
+            self.blend.reset()
+            self._blend_count = -1
 
     def _reset_observer(self) -> None:
         if self.observer is not None:
@@ -141,6 +159,7 @@ class ControlStep:
         """Level attitude at ``yaw`` and the hover thrust: what goes out when the vehicle cannot be
         steered (stale telemetry, a failed step). The force observer starts again afterwards."""
         self._reset_observer()
+        self._reset_blend()
         setp = sp.make_attitude_setpoint(sp.level(yaw), hover_norm, self.limits)
         return setp, StepInfo(q_target=setp.q)
 
@@ -163,6 +182,7 @@ class ControlStep:
             raise sp.NonFiniteSetpoint(bad.detail)
         if self.setpoints == "position":
             self._reset_observer()
+            self._reset_blend()
             setp = sp.make_position_target(ref.p, ref.v, ref.a, ref.yaw)
             return setp, StepInfo(reference=ref, q_target=setp.q)
         lim = self.limits
@@ -176,14 +196,25 @@ class ControlStep:
         if obs is not None:
             force = self._observe(snap.position_count, v, q, hover_norm, dt_s, observe)
             offset = (-force[0], -force[1], -force[2])
+        blend = self.blend
+        if blend is not None:
+            count = snap.position_count
+            blend.update(p, v, dt_s, fresh=count != self._blend_count)
+            self._blend_count = count
         lag = self.lag
         if lag is None:
+            if blend is not None:
+                v = _plus(v, blend.residual)
             cmd = self.position_loop.update(ref.p, ref.v, ref.a, ref.yaw, p, v, dt_s,
                                             accel_offset=offset)
         else:
             if math.isfinite(ref.t):         # the autopilot follows the stream: identify
                 lag.observe(sp.unit4(q), dt_s)
+            # the prediction on the telemetry as it is (its measured acceleration is the
+            # velocity's derivative); the blend's residual added to the predicted velocity
             p, v = lag.predict(tuple(p), tuple(v), age_s, dt_s)
+            if blend is not None:
+                v = _plus(v, blend.residual)
             rp, rv, ra = lag.reference(tuple(_floats(ref.p)), tuple(_floats(ref.v)),
                                        tuple(_floats(ref.a)), ref.j)
             cmd = self.position_loop.update(rp, rv, ra, ref.yaw, p, v, dt_s, accel_offset=offset)
@@ -199,7 +230,7 @@ class ControlStep:
         else:
             setp = sp.make_attitude_setpoint(cmd.q_d_f, thrust_norm, lim)
             q_target = setp.q
-        if lag is None and obs is None:
+        if lag is None and obs is None and blend is None:
             return setp, StepInfo(reference=ref, command=cmd, q_target=q_target,
                                   thrust_norm_raw=thrust_norm)
         extra = {}
@@ -212,6 +243,8 @@ class ControlStep:
             extra["force_f"] = force
             extra["observer_state"] = (OBSERVER_OFF if not obs.active else OBSERVER_FROZEN
                                        if obs.frozen else OBSERVER_ACTIVE)
+        if blend is not None:
+            extra["blend_r"] = blend.residual
         return setp, StepInfo(reference=ref, command=cmd, q_target=q_target,
                               thrust_norm_raw=thrust_norm, **extra)
 

@@ -152,11 +152,14 @@ def test_the_lead_is_jerk_times_tau_and_the_reference_moves_to_the_horizon():
     assert lc.lead_f == pytest.approx(tuple(taus[i] * jerk[i] for i in range(3)), abs=1e-15)
     # no lead: the feed-forward as it is
     assert LagCompensation(0.27, predict=False, lead=False).reference(p, v, a, jerk)[2] == a
-    # with the prediction: the reference's Taylor series at the horizon
+    # with the prediction: the reference's Taylor series at the instant the state is predicted
+    # to, which is the state's horizon (age + tau) after the sample and tau after the step: the
+    # reference is the step's own, the sample 0.02 s older (the age is not counted twice)
     lc = LagCompensation(0.27, predict=True, lead=True)
     lc.predict(p, v, 0.02, 0.01)
-    hs = (lc.horizon_s, lc.horizon_s, lc.horizon_z_s)
-    assert hs[0] == pytest.approx(0.29) and hs[2] == pytest.approx(0.07)
+    assert lc.horizon_s == pytest.approx(0.29) and lc.horizon_z_s == pytest.approx(0.07)
+    hs = (lc.horizon_ref_s, lc.horizon_ref_s, lc.horizon_ref_z_s)
+    assert hs[0] == pytest.approx(0.27) and hs[2] == pytest.approx(0.05)
     rp, rv, ra = lc.reference(p, v, a, jerk)
     assert rp == pytest.approx(tuple(p[i] + v[i] * hs[i] + a[i] * hs[i] ** 2 / 2 + jerk[i] * hs[i] ** 3 / 6
                                      for i in range(3)), abs=1e-12)
