@@ -56,7 +56,7 @@ outer_loop:                 # options of the outer loop beyond the paper's law (
     tau_rate: 0.05          # s per s
     min_excitation_deg: 1.0
     delay_s: 0.0
-    horizon_tau: 1.0
+    horizon_tau: 0.0         # 0: the state predicted over the telemetry age (+ delay_s) only
     accel_blend_s: 0.2      # measured acceleration below 1 / this, the lag model's above
     thrust_tau_s: 0.05      # vertical: the thrust's own lag (motors), not the attitude's
     rate_filter_s: 0.0      # low-pass on the velocity of the error rate (0: none)

@@ -36,7 +36,11 @@ The vehicle starts at the trajectory's first point, in the air and at rest (:fun
 and holds it for ``--settle-s`` (the autopilot's estimate settles) before the trajectory, which
 alone is measured.
 The metrics are those of ``companion.core.metrics.tracking_metrics`` (IAE per axis, eq. 25's
-integral of |e|), against the autopilot's estimate and against the plant's truth.
+integral of |e|), against the autopilot's estimate as the companion has it (``estimate``: the
+newest LOCAL_POSITION_NED, its age and the link's latency old), against the autopilot's estimate
+at the step's instant (``estimate_now``: what the estimate is when the reference is; a loop that
+runs ``v age`` ahead of the reference looks better in ``estimate`` than it is) and against the
+plant's truth.
 """
 from __future__ import annotations
 
@@ -236,6 +240,7 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
         step = 0
         last_hb = None
         rows_t, rows_ref, rows_est, rows_true, rows_qc, rows_qm = [], [], [], [], [], []
+        rows_now = []
 
         def in_mode(hb):
             return (hb is not None and bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -297,6 +302,7 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
             rows_ref.append(reference(t, False).p)
             rows_est.append(snap.p.copy())
             rows_true.append(np.array(plant.x[0:3]))
+            rows_now.append(np.array(plant.est_p, dtype=float))
             rows_qc.append(np.array(setp.q, dtype=float))
             rows_qm.append(snap.q.copy())
         mode = (None if last_hb is None else
@@ -310,6 +316,7 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
     pest, ptrue = np.array(rows_est), np.array(rows_true)
     m_est = metrics.tracking_metrics(ts, pref, pest)
     m_true = metrics.tracking_metrics(ts, pref, ptrue)
+    m_now = metrics.tracking_metrics(ts, pref, np.array(rows_now))
     att = _attitude_error_deg(np.array(rows_qc), np.array(rows_qm))
 
     def block(m):
@@ -326,7 +333,7 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
             "hover_thrust_end": round(hover.h, 4), "mode_end": mode,
             "flew": bool(mode and mode["armed"] and mode["offboard"]),
             "command_retries": retries, "mode_wait_s": round(waited * dt_c, 6),
-            "estimate": block(m_est), "truth": block(m_true),
+            "estimate": block(m_est), "truth": block(m_true), "estimate_now": block(m_now),
             "attitude_error_deg": {"p50": round(float(np.percentile(att, 50)), 3),
                                    "p95": round(float(np.percentile(att, 95)), 3)}}
 
@@ -334,6 +341,8 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
 #: the figures the medians are taken of (path in the per-seed result)
 _MEDIAN_KEYS = (("estimate", "iae_total_m_s"), ("estimate", "rms_3d_m"), ("estimate", "max_dev_m"),
                 ("truth", "iae_total_m_s"), ("truth", "rms_3d_m"), ("truth", "max_dev_m"),
+                ("estimate_now", "iae_total_m_s"), ("estimate_now", "rms_3d_m"),
+                ("estimate_now", "max_dev_m"),
                 ("attitude_error_deg", "p50"), ("attitude_error_deg", "p95"))
 
 
@@ -341,7 +350,7 @@ def medians(runs: list[dict]) -> dict:
     out: dict = {}
     for a, b in _MEDIAN_KEYS:
         out.setdefault(a, {})[b] = round(statistics.median(r[a][b] for r in runs), 4)
-    for a in ("estimate", "truth"):
+    for a in ("estimate", "truth", "estimate_now"):
         out[a]["iae_m_s"] = [round(statistics.median(r[a]["iae_m_s"][i] for r in runs), 4) for i in range(3)]
     return out
 
@@ -393,7 +402,8 @@ def main(argv: list[str] | None = None) -> int:
     out = {k: head[k] for k in ("scenario", "autopilot", "trajectory", "controller", "rate_hz",
                                 "duration_s", "latency_ms", "settle_s", "force_observer",
                                 "lag_compensation", "velocity_blend")}
-    out["runs"] = [{k: r[k] for k in ("seed", "flew", "estimate", "truth", "attitude_error_deg",
+    out["runs"] = [{k: r[k] for k in ("seed", "flew", "estimate", "truth", "estimate_now",
+                                      "attitude_error_deg",
                                       "hover_thrust_end", "mode_end", "command_retries",
                                       "mode_wait_s")} for r in runs]
     if len(runs) > 1:

@@ -47,9 +47,10 @@ and gives the outer loop three corrections, each switchable:
    (``accel_blend_s``): no differentiated noise passes, and a force the model does not know (drag,
    wind) still shows in ``a_0`` after ``T_b``.
 3. **Lead** on the feed-forward: ``a_ref + tau j_ref`` (``j_ref`` the trajectory's jerk), the
-   inverse of the lag to first order, so that the acceleration realised is ``a_ref``. With the
-   prediction the feed-forward is the reference's at its horizon, ``a_ref + h_r j_ref`` (the same
-   lead, with ``delay_s`` in it); ``lead`` off keeps ``a_ref``.
+   inverse of the lag to first order, so that the acceleration realised is ``a_ref``; with
+   ``delay_s``, ``a_ref + (delay_s + tau) j_ref``, predicted or not (with ``horizon_tau`` 1 it is the
+   reference's acceleration at its horizon ``h_r``; with ``horizon_tau`` 0 the prediction covers
+   the age and ``delay_s`` and the lead still the lag); ``lead`` off keeps ``a_ref``.
 
 Optionally (``rate_filter_s > 0``) the velocity the error rate is made of is low-passed (first
 order), for the jitter the S-plane term and the derivative make of a noisy velocity.
@@ -296,10 +297,9 @@ class LagCompensation:
 
     def reference(self, p_ref, v_ref, a_ref, jerk):
         """The reference the controller is to track, ``(p, v, a)`` (3-tuples; ``jerk`` None:
-        taken as 0): with ``predict``, at the horizon of the last :meth:`predict` (the
-        acceleration only with ``lead``): the state's horizon less the telemetry age, since the
-        reference is the step's own and the state ``age`` older; else ``a_ref + tau j`` with
-        ``lead``."""
+        taken as 0): with ``predict``, p and v at the horizon of the last :meth:`predict` less
+        the telemetry age (the reference is the step's own, the state ``age`` older); with
+        ``lead``, the acceleration ``a_ref + (delay_s + tau) j``."""
         j = jerk if jerk is not None else (0.0, 0.0, 0.0)
         if self.predict_on:
             h, hz = self.horizon_ref_s, self.horizon_ref_z_s
@@ -310,11 +310,12 @@ class LagCompensation:
                      p_ref[2] + v_ref[2] * hz + a_ref[2] * hz2 + j[2] * hz3)
             v_ref = (v_ref[0] + a_ref[0] * h + j[0] * h2, v_ref[1] + a_ref[1] * h + j[1] * h2,
                      v_ref[2] + a_ref[2] * hz + j[2] * hz2)
-        else:
-            h, hz = self.tau_s, self.thrust_tau_s
         if not self.lead_on:
             self.lead_f = (0.0, 0.0, 0.0)
             return p_ref, v_ref, a_ref
+        # the whole of delay + tau: the share of it the reference was taken ahead by is the
+        # acceleration's there, the rest is the lag's inverse (predict or not, the same lead)
+        h, hz = self.delay_s + self.tau_s, self.delay_s + self.thrust_tau_s
         lx, ly, lz = h * j[0], h * j[1], hz * j[2]
         self.lead_f = (lx, ly, lz)
         return p_ref, v_ref, (a_ref[0] + lx, a_ref[1] + ly, a_ref[2] + lz)

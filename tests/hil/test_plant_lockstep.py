@@ -105,3 +105,22 @@ def test_bad_scenario_file_exits_2_from_the_command_line(tmp_path):
     assert p.returncode == 2
     err = p.stderr.strip().splitlines()
     assert len(err) == 1 and "physics_hz" in err[0] and "Traceback" not in p.stderr
+
+
+def test_the_velocity_blend_is_reported_and_changes_the_result(capsys):
+    args = ("--scenario", "default", "--trajectory", "spiral", "--duration", "4", "--seed", "1")
+    off = run(capsys, *args, "--velocity-blend", "off")
+    on = run(capsys, *args, "--velocity-blend", "on")
+    assert (off["velocity_blend"], on["velocity_blend"]) == (False, True)
+    assert off["runs"][0]["estimate"] != on["runs"][0]["estimate"]
+
+
+def test_on_a_lossy_link_the_commands_are_sent_again_until_the_vehicle_flies_offboard(capsys):
+    # seed 0 of `lossy`: the first OFFBOARD request comes before any setpoint got through (refused)
+    # and a stream-rate command's acknowledgement is lost: both are asked again, and it flies
+    r = run(capsys, "--scenario", "lossy", "--trajectory", "spiral", "--duration", "3", "--seed", "0")
+    one = r["runs"][0]
+    assert one["flew"] and one["mode_end"] == {"armed": True, "offboard": True}
+    assert one["command_retries"] >= 1
+    # the metrics of the trajectory are there and against the estimate at the step's instant too
+    assert 0.0 < one["estimate_now"]["iae_total_m_s"] and one["estimate_now"]["max_dev_m"] < 1.5

@@ -355,3 +355,32 @@ def test_the_flag_is_refused_with_a_value_other_than_on_or_off(tmp_path):
                         "--connect", "udpin://127.0.0.1:9"], cwd=str(REPO), env=env,
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--lag-compensation" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("horizon_tau", [0.0, 1.0])
+def test_a_vehicle_on_the_reference_seen_through_aged_telemetry_has_no_predicted_error(horizon_tau):
+    # GIVEN a vehicle flying exactly on a constant-velocity reference, its telemetry 0.03 s old:
+    # the sample is where the reference was 0.03 s before the step
+    dt, age, v = 0.01, 0.03, (2.5, -1.0, 0.25)
+    lc = LagCompensation(0.25, predict=True, lead=False, horizon_tau=horizon_tau)
+    for k in range(300):
+        t = k * dt
+        sample = tuple(v[i] * (t - age) for i in range(3))
+        pp, vv = lc.predict(sample, v, age, dt)
+        rp, rv, _ = lc.reference(tuple(v[i] * t for i in range(3)), v, (0.0, 0.0, 0.0), None)
+        lc.commanded((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), dt)
+    # THEN the error the controller is given is zero: state and reference at one instant (the
+    # age counted once; counting it in the reference too made the error v * age, 7.5 cm here)
+    assert rp == pytest.approx(pp, abs=1e-9) and rv == pytest.approx(vv, abs=1e-9)
+
+
+def test_the_lead_is_delay_plus_tau_times_jerk_whatever_the_horizon():
+    jerk = (0.6, -0.3, 0.1)
+    p, v, a = (5.0, 0.0, -2.0), (0.0, 2.5, -0.25), (-1.25, 0.0, 0.0)
+    for horizon_tau in (0.0, 0.5, 1.0):
+        lc = LagCompensation(0.27, predict=True, lead=True, horizon_tau=horizon_tau, delay_s=0.02,
+                             thrust_tau_s=0.04)
+        lc.predict(p, v, 0.015, 0.01)
+        ra = lc.reference(p, v, a, jerk)[2]
+        lead = (0.29, 0.29, 0.06)
+        assert ra == pytest.approx(tuple(a[i] + lead[i] * jerk[i] for i in range(3)), abs=1e-12)
