@@ -22,8 +22,9 @@ computed on the position samples (``fresh``: a new LOCAL_POSITION_NED): the resi
 interval since the last sample, ``(p_k - p_{k-1}) / T - (v_k + v_{k-1}) / 2`` (the velocity's
 trapezoid), low-passed with ``alpha = 1 - exp(-T / tau_s)``. Where the estimate is consistent
 (the ArduPilot personality, a vehicle whose velocity integrates to its position) ``r`` is zero
-and the loop is the paper's. ``|r|`` is bounded by ``limit_m_s`` (a position reset of the
-estimator is a jump, not a rate); a sample more than ``max_gap_s`` after the last only re-anchors.
+and the loop is the paper's. ``|r|`` is bounded by ``limit_m_s``; a sample whose residual is
+over :data:`JUMP_M_S` (a position reset of the estimator: a jump, not a rate) or that comes more
+than ``max_gap_s`` after the last only re-anchors.
 The force observer (:mod:`companion.core.force_observer`) keeps the telemetry velocity: ``r`` is
 no force. Pure: math only, plain floats, time as ``dt_s``.
 """
@@ -35,6 +36,11 @@ from companion.core.errors import ParameterError
 
 #: a position sample later than this after the last one only re-anchors the residual
 MAX_GAP_S = 0.1
+#: a sample whose residual rate is larger than this (m/s, its norm) is a jump, not a rate: an
+#: estimator's reset, or the first real sample after a made-up one; it only re-anchors. A GPS
+#: correction is far below it (EKF2's at 0.2 m of innovation and 10 Hz moves the position by
+#: about 1.5 cm per sample, 0.7 m/s over a 50 Hz telemetry interval)
+JUMP_M_S = 5.0
 
 
 class VelocityBlend:
@@ -91,9 +97,14 @@ class VelocityBlend:
                 self._alpha = (span, -math.expm1(-span / self.tau_s))
             a = self._alpha[1]
             qx, qy, qz, ux, uy, uz, _ = prev
-            rx = self.rx + a * ((px - qx) / span - 0.5 * (vx + ux) - self.rx)
-            ry = self.ry + a * ((py - qy) / span - 0.5 * (vy + uy) - self.ry)
-            rz = self.rz + a * ((pz - qz) / span - 0.5 * (vz + uz) - self.rz)
+            ex = (px - qx) / span - 0.5 * (vx + ux)
+            ey = (py - qy) / span - 0.5 * (vy + uy)
+            ez = (pz - qz) / span - 0.5 * (vz + uz)
+            if ex * ex + ey * ey + ez * ez > JUMP_M_S * JUMP_M_S:
+                return vx + self.rx, vy + self.ry, vz + self.rz
+            rx = self.rx + a * (ex - self.rx)
+            ry = self.ry + a * (ey - self.ry)
+            rz = self.rz + a * (ez - self.rz)
             n2 = rx * rx + ry * ry + rz * rz
             lim = self.limit_m_s
             if n2 > lim * lim:

@@ -357,6 +357,12 @@ def build(rec: Recording, controller: str | None = None, config_file: str | None
     cfg.origin = data["origin"]
     cfg.setpoints = meta.get("setpoints") or "attitude"
     cfg.attempt_marker = None
+    # the lag compensation as flown: the switch from meta.json (flights since it is recorded
+    # there), else the recorded settings' own; none in settings from before it existed
+    if "lag_compensation" in data.get("outer_loop", {}):
+        cfg.lag_compensation = st.lag_compensation(
+            data, None if "lag_compensation" not in meta else
+            "off" if meta["lag_compensation"] is None else "on", file)
     trajectory = config.load_trajectory(meta["trajectory"])
     vehicle = config.load_vehicle(meta["vehicle"])
     gains = cli_fly._gains_file_sections(gains_ref, cfg.control_rate_hz)
@@ -451,5 +457,6 @@ def replay(flight, controller: str | None = None, config_file: str | None = None
                      "another step than recorded")
     return ReplayRun(rec, tl, prov, v0, [(t - v0, f) for t, f in link.sent],
                      list(service.failsafes), log.events.items, log.csv.rows,
-                     FlightService.csv_columns(term_names, cfg.force_observer is not None),
+                     FlightService.csv_columns(term_names, cfg.lag_compensation is not None,
+                                              cfg.force_observer is not None),
                      res.exit_code if res else None, notes)

@@ -343,12 +343,15 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
     started = time.time()
     observer = cfg.force_observer.as_dict() if cfg.force_observer else None    # on: its parameters
     blend = cfg.velocity_blend.as_dict() if cfg.velocity_blend else None
+    lag_settings = ({k: v for k, v in data["outer_loop"]["lag_compensation"].items() if k != "enabled"}
+                    if lag is not None else None)
     meta = {"trajectory": setup.trajectory_name, "controller": setup.controller_name,
             "vehicle": setup.vehicle_name, "settings_file": setup.settings_file,
             "settings": data, "simulated": simulated, "connect": setup.connect_url,
             "scenario": setup.scenario if simulated else None, "inner_loop": cfg.inner_loop,
             "setpoints": cfg.setpoints, "control_rate_hz": cfg.control_rate_hz,
-            "force_observer": observer, "velocity_blend": blend, "duration_s": args.duration,
+            "force_observer": observer, "velocity_blend": blend, "lag_compensation": lag_settings,
+            "duration_s": args.duration,
             "start_utc": log.dir.name,
             "python": sys.version.split()[0], "seed": None,
             "seed_note": "the service draws no random numbers; the bundled plant's seed is its "

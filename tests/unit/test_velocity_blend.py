@@ -52,14 +52,18 @@ def test_a_position_that_moves_without_its_velocity_gives_the_loop_that_rate():
     assert 0.55 * 0.2 < out[k][0] < 0.72 * 0.2
 
 
-def test_the_correction_keeps_to_its_limit_and_a_jump_is_not_a_lasting_rate():
-    # GIVEN a position reset of the estimator: a 2 m jump in one sample
+def test_the_correction_keeps_to_its_limit_and_a_jump_is_no_rate_at_all():
+    # GIVEN a creep faster than the limit: the correction stops at the limit
+    blend = VelocityBlend(0.3, limit_m_s=0.5)
+    out = _fly(blend, lambda t: (2.0 * t, 0.0, 0.0), lambda t: (0.0, 0.0, 0.0), 3.0)
+    assert max(math.hypot(*o) for o in out) <= 0.5 + 1e-12
+    assert out[-1][0] == pytest.approx(0.5, abs=1e-9)
+    # GIVEN a position reset of the estimator: a 2 m jump in one sample (100 m/s over 20 ms)
     blend = VelocityBlend(0.3, limit_m_s=0.5)
     jump = lambda t: (2.0 if t >= 1.0 else 0.0, 0.0, 0.0)
     out = _fly(blend, jump, lambda t: (0.0, 0.0, 0.0), 3.0)
-    # THEN the correction never exceeds the limit and has decayed two seconds later
-    assert max(math.hypot(*o) for o in out) <= 0.5 + 1e-12
-    assert abs(out[-1][0]) < 0.5 * math.exp(-1.9 / 0.3) + 1e-6
+    # THEN it only re-anchors: no correction at any step
+    assert max(math.hypot(*o) for o in out) == 0.0
 
 
 def test_a_sample_after_a_gap_only_re_anchors_and_bad_input_resets():
