@@ -39,13 +39,13 @@ hover_thrust:
   thrust_lag_s: 0.04
 outer_loop:                 # options of the outer loop beyond the paper's law (docs/design.md)
   force_observer:           # eq. 7's unmodelled force (drag, wind, mass) estimated and fed forward
-    enabled: false          # --force-observer on|off overrides
+    enabled: true           # --force-observer on|off overrides (on since issue 9: README, docs/design.md)
     bandwidth_hz: 3.0       # 1 Hz lags a drag turning at 0.5 rad/s by 0.2 m/s^2, 3 Hz by 0.07
     limit_m_s2: 4.0         # largest estimate (norm)
     rate_limit_m_s3: 20.0   # fastest change of the estimate
     vertical: false         # false: the hover-thrust estimate alone corrects the vertical
   lag_compensation:         # the autopilot's attitude lag (companion/core/lag_compensation.py)
-    enabled: false          # --lag-compensation on|off
+    enabled: true           # --lag-compensation on|off (on since issue 9: lead + age prediction)
     attitude_tau_s: 0.25    # first-order lag of the attitude response (PX4 SIH: 0.25-0.3 s)
     identify: false         # identify it on line from commanded against measured tilt
     predict: true           # predict p, v by the telemetry age + delay_s + horizon_tau * tau
@@ -55,13 +55,13 @@ outer_loop:                 # options of the outer loop beyond the paper's law (
     identify_window_s: 10.0
     tau_rate: 0.05          # s per s
     min_excitation_deg: 1.0
-    delay_s: 0.0
+    delay_s: 0.0            # the link's latency beyond the measured age (unknown: 0)
     horizon_tau: 0.0         # 0: the state predicted over the telemetry age (+ delay_s) only
     accel_blend_s: 0.2      # measured acceleration below 1 / this, the lag model's above
     thrust_tau_s: 0.05      # vertical: the thrust's own lag (motors), not the attitude's
     rate_filter_s: 0.0      # low-pass on the velocity of the error rate (0: none)
   velocity_blend:           # the error rate made of the tracked position's own rate (companion/core/velocity_blend.py)
-    enabled: false          # --velocity-blend on|off
+    enabled: true           # --velocity-blend on|off (on since issue 9)
     tau_s: 0.3              # below 1 / tau_s the position's rate, above it the telemetry velocity
     limit_m_s: 1.0          # largest correction (a position reset is a jump, not a rate)
 failsafe:
