@@ -288,9 +288,12 @@ def test_the_shipped_settings_build_it_only_when_switched_on(tmp_path):
     from companion.service import settings as st
 
     data = st.load()
-    assert data["outer_loop"]["lag_compensation"]["enabled"] is False
-    assert st.lag_compensation(data) is None
+    # shipped on since issue 9 (README, docs/design.md "Issue 9 closed"); a file saying off is off
+    assert data["outer_loop"]["lag_compensation"]["enabled"] is True
+    assert isinstance(st.lag_compensation(data), LagCompensation)
     assert st.lag_compensation(data, "off") is None
+    off = st.load(_settings_file(tmp_path, lambda d: d.update(enabled=False)))
+    assert st.lag_compensation(off) is None
     lc = st.lag_compensation(data, "on")
     assert isinstance(lc, LagCompensation)
     assert lc.tau_s == data["outer_loop"]["lag_compensation"]["attitude_tau_s"]
