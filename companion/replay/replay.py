@@ -328,6 +328,13 @@ class Provenance:
                 "trajectory": self.trajectory, "vehicle": self.vehicle}
 
 
+def _flown(meta: dict, option: str) -> str:
+    """An outer-loop option's switch as the flight flew it: meta.json records each (its settings,
+    or null when off) since the option exists; a flight without the key was flown without it
+    (whatever the settings file given with ``--config`` says now)."""
+    return "on" if meta.get(option) is not None else "off"
+
+
 def build(rec: Recording, controller: str | None = None, config_file: str | None = None):
     """(settings, FlightSetup, loop_ctl, att_loop, term_names, Provenance); ConfigError: exit 2."""
     from companion import config
@@ -350,19 +357,14 @@ def build(rec: Recording, controller: str | None = None, config_file: str | None
     cfg = st.service_settings(data, connect_url="replay://" + str(rec.dir),
                               duration_s=meta.get("duration_s"), inner_loop=meta.get("inner_loop"),
                               rate_hz=None if config_file is not None else meta.get("control_rate_hz"),
-                              file=file, force_observer_override=None if "force_observer" not in meta
-                              else "off" if meta["force_observer"] is None else "on",
-                              velocity_blend_override=None if "velocity_blend" not in meta
-                              else "off" if meta["velocity_blend"] is None else "on")
+                              file=file, force_observer_override=_flown(meta, "force_observer"),
+                              velocity_blend_override=_flown(meta, "velocity_blend"))
     cfg.origin = data["origin"]
     cfg.setpoints = meta.get("setpoints") or "attitude"
     cfg.attempt_marker = None
-    # the lag compensation as flown: the switch from meta.json (flights since it is recorded
-    # there), else the recorded settings' own; none in settings from before it existed
+    # the lag compensation as flown (replay built none before meta.json recorded it)
     if "lag_compensation" in data.get("outer_loop", {}):
-        cfg.lag_compensation = st.lag_compensation(
-            data, None if "lag_compensation" not in meta else
-            "off" if meta["lag_compensation"] is None else "on", file)
+        cfg.lag_compensation = st.lag_compensation(data, _flown(meta, "lag_compensation"), file)
     trajectory = config.load_trajectory(meta["trajectory"])
     vehicle = config.load_vehicle(meta["vehicle"])
     gains = cli_fly._gains_file_sections(gains_ref, cfg.control_rate_hz)
