@@ -469,6 +469,10 @@ def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None,
            "--seeds", str(seeds), "--clock-ratio", str(clock["px4_s_per_companion_s"]), "--json"]
     if fly_config:
         cmd += ["--config", fly_config]
+    else:
+        # the companion as the recording flew it: it predates the outer-loop options (its
+        # meta.json has no outer_loop section), so all three are off whatever companion.yaml ships
+        cmd += ["--force-observer", "off", "--lag-compensation", "off", "--velocity-blend", "off"]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=_repo_root(), env=_env(), timeout=3600)
     lines = [ln for ln in proc.stdout.strip().splitlines() if ln.startswith("{")]
     if not lines:
@@ -531,7 +535,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, metavar="DIR", help="fidelity.json and figures here")
     p.add_argument("--json", action="store_true", help="the last line of stdout is JSON")
     p.add_argument("--fly-config", default=None, metavar="FILE",
-                   help="companion.yaml for the spiral (lockstep) flights [the shipped one]")
+                   help="companion.yaml for the spiral (lockstep) flights [the shipped one, its outer-loop options off as in the recording]")
     p.add_argument("--make-slice", default=None, metavar="DIR",
                    help="write the parts' topics of the reference's ULogs to DIR (for tests) and stop")
     return p

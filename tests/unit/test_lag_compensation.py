@@ -152,11 +152,14 @@ def test_the_lead_is_jerk_times_tau_and_the_reference_moves_to_the_horizon():
     assert lc.lead_f == pytest.approx(tuple(taus[i] * jerk[i] for i in range(3)), abs=1e-15)
     # no lead: the feed-forward as it is
     assert LagCompensation(0.27, predict=False, lead=False).reference(p, v, a, jerk)[2] == a
-    # with the prediction: the reference's Taylor series at the horizon
+    # with the prediction: the reference's Taylor series at the instant the state is predicted
+    # to, which is the state's horizon (age + tau) after the sample and tau after the step: the
+    # reference is the step's own, the sample 0.02 s older (the age is not counted twice)
     lc = LagCompensation(0.27, predict=True, lead=True)
     lc.predict(p, v, 0.02, 0.01)
-    hs = (lc.horizon_s, lc.horizon_s, lc.horizon_z_s)
-    assert hs[0] == pytest.approx(0.29) and hs[2] == pytest.approx(0.07)
+    assert lc.horizon_s == pytest.approx(0.29) and lc.horizon_z_s == pytest.approx(0.07)
+    hs = (lc.horizon_ref_s, lc.horizon_ref_s, lc.horizon_ref_z_s)
+    assert hs[0] == pytest.approx(0.27) and hs[2] == pytest.approx(0.05)
     rp, rv, ra = lc.reference(p, v, a, jerk)
     assert rp == pytest.approx(tuple(p[i] + v[i] * hs[i] + a[i] * hs[i] ** 2 / 2 + jerk[i] * hs[i] ** 3 / 6
                                      for i in range(3)), abs=1e-12)
@@ -285,9 +288,12 @@ def test_the_shipped_settings_build_it_only_when_switched_on(tmp_path):
     from companion.service import settings as st
 
     data = st.load()
-    assert data["outer_loop"]["lag_compensation"]["enabled"] is False
-    assert st.lag_compensation(data) is None
+    # shipped on since issue 9 (README, docs/design.md "Issue 9 closed"); a file saying off is off
+    assert data["outer_loop"]["lag_compensation"]["enabled"] is True
+    assert isinstance(st.lag_compensation(data), LagCompensation)
     assert st.lag_compensation(data, "off") is None
+    off = st.load(_settings_file(tmp_path, lambda d: d.update(enabled=False)))
+    assert st.lag_compensation(off) is None
     lc = st.lag_compensation(data, "on")
     assert isinstance(lc, LagCompensation)
     assert lc.tau_s == data["outer_loop"]["lag_compensation"]["attitude_tau_s"]
@@ -352,3 +358,32 @@ def test_the_flag_is_refused_with_a_value_other_than_on_or_off(tmp_path):
                         "--connect", "udpin://127.0.0.1:9"], cwd=str(REPO), env=env,
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--lag-compensation" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("horizon_tau", [0.0, 1.0])
+def test_a_vehicle_on_the_reference_seen_through_aged_telemetry_has_no_predicted_error(horizon_tau):
+    # GIVEN a vehicle flying exactly on a constant-velocity reference, its telemetry 0.03 s old:
+    # the sample is where the reference was 0.03 s before the step
+    dt, age, v = 0.01, 0.03, (2.5, -1.0, 0.25)
+    lc = LagCompensation(0.25, predict=True, lead=False, horizon_tau=horizon_tau)
+    for k in range(300):
+        t = k * dt
+        sample = tuple(v[i] * (t - age) for i in range(3))
+        pp, vv = lc.predict(sample, v, age, dt)
+        rp, rv, _ = lc.reference(tuple(v[i] * t for i in range(3)), v, (0.0, 0.0, 0.0), None)
+        lc.commanded((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), dt)
+    # THEN the error the controller is given is zero: state and reference at one instant (the
+    # age counted once; counting it in the reference too made the error v * age, 7.5 cm here)
+    assert rp == pytest.approx(pp, abs=1e-9) and rv == pytest.approx(vv, abs=1e-9)
+
+
+def test_the_lead_is_delay_plus_tau_times_jerk_whatever_the_horizon():
+    jerk = (0.6, -0.3, 0.1)
+    p, v, a = (5.0, 0.0, -2.0), (0.0, 2.5, -0.25), (-1.25, 0.0, 0.0)
+    for horizon_tau in (0.0, 0.5, 1.0):
+        lc = LagCompensation(0.27, predict=True, lead=True, horizon_tau=horizon_tau, delay_s=0.02,
+                             thrust_tau_s=0.04)
+        lc.predict(p, v, 0.015, 0.01)
+        ra = lc.reference(p, v, a, jerk)[2]
+        lead = (0.29, 0.29, 0.06)
+        assert ra == pytest.approx(tuple(a[i] + lead[i] * jerk[i] for i in range(3)), abs=1e-12)
