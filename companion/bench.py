@@ -243,7 +243,7 @@ def position_step_callable(controller: str, flight_s: float = 10.0):
 
 
 def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_s: float = 10.0,
-                         log_row: str = "values"):
+                         log_row: str = "values", outer_loop: str = "shipped"):
     """A zero-argument callable doing one whole flight control step per call, as ``companion fly``
     runs it each tick (the send left out): the phase's reference
     (:class:`~companion.service.reference.FlightReference`, with its due events), the
@@ -258,7 +258,11 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
 
     ``log_row="values"``: each call returns ``(fields, the row's values)``; ``"queued"``: what the
     tick does with a real flight log (:meth:`companion.service.recorder.Recorder.row`): the row's
-    record with the telemetry frozen, put on a queue (its values are made on the writer thread)."""
+    record with the telemetry frozen, put on a queue (its values are made on the writer thread).
+
+    ``outer_loop="shipped"``: the outer-loop options (force observer, lag compensation, velocity
+    blend) as companion.yaml ships them, each built as the service builds it, the observer learning
+    as it does while tracking; ``"off"``: none of them (the step the 1e-12 fixture holds)."""
     import queue
     import argparse
 
@@ -267,7 +271,7 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
     from companion import scenario as sc
     from companion.service import cli_fly
     from companion.service import recorder as rec
-    from companion.service.machine import State
+    from companion.service.machine import HOVER_FUSED, State
     from companion.service.reference import FlightReference
     from companion.service.step import ControlStep
     from companion.service.telemetry import Snapshot
@@ -289,11 +293,21 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
                         q=np.array(res.q[k], float), omega=np.array(res.omega[k], float),
                         attitude_rx_s=0.0, acc_up=0.0)
 
-    control = ControlStep(pr.loop_ctl, setup.vehicle.mass_kg, setup.vehicle.g, cfg.limits,
-                          setpoints=cfg.setpoints, inner_loop=cfg.inner_loop, attitude_loop=pr.att_loop)
+    if outer_loop not in ("shipped", "off"):
+        raise ValueError(f"outer_loop: 'shipped' or 'off', not {outer_loop!r}")
+    shipped = outer_loop == "shipped"
+    lag = cfg.lag_compensation if shipped else None
+    observer = cfg.force_observer if shipped else None
+    blend = cfg.velocity_blend if shipped else None
+    g = setup.vehicle.g
+    control = ControlStep(pr.loop_ctl, setup.vehicle.mass_kg, g, cfg.limits,
+                          setpoints=cfg.setpoints, inner_loop=cfg.inner_loop, attitude_loop=pr.att_loop,
+                          lag=lag, force_observer=observer.build(g) if observer else None,
+                          velocity_blend=blend.build() if blend else None)
     refs = FlightReference(setup.trajectory, cfg.step_s, min(flight_s, setup.trajectory.duration_s),
                            cfg.origin)
-    cols = rec.columns(pr.term_names)
+    refs.with_jerk = lag is not None
+    cols = rec.columns(pr.term_names, lag is not None, observer is not None)
     first = snap_at(0.0)
     refs.home = first.p.copy()
     p0, v0, a0, yaw0 = refs.sample(0.0)
@@ -336,7 +350,10 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
             elif state is State.END_HOLD:
                 refs.hold_end()
         snap = snaps[k]
-        setp, info = control.compute(snap, refs.at(state, k), hover, cfg.step_s)
+        # the telemetry 10 ms old (the plant's position stream at 100 Hz); the observer learns in
+        # the phases the service lets it (HOVER_FUSED)
+        setp, info = control.compute(snap, refs.at(state, k), hover, cfg.step_s, 0.01,
+                                     observe=state in HOVER_FUSED)
         fields = setp.fields(10 * k)
         row = rec.Row(k * cfg.step_s, int(state.phase), state is State.TRACKING, snap, setp, info,
                       hover, 0.0, 0.0, 0.0, 0.0)
@@ -350,7 +367,9 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
     info = {"controller": setup.controller_name, "type": setup.gains["position"]["type"],
             "inner_loop": cfg.inner_loop, "vehicle": setup.vehicle_name,
             "trajectory": setup.trajectory_name, "rate_hz": 1.0 / cfg.step_s,
-            "replayed_steps": len(snaps), "log_row": log_row}
+            "replayed_steps": len(snaps), "log_row": log_row,
+            "outer_loop": {"force_observer": observer is not None, "lag_compensation": lag is not None,
+                           "velocity_blend": blend is not None}}
     return step, info
 
 

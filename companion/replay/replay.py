@@ -370,6 +370,9 @@ def build(rec: Recording, controller: str | None = None, config_file: str | None
     # whatever --config says
     cfg.loop_sync = "timer"
     cfg.setpoints = meta.get("setpoints") or "attitude"
+    # the hover-thrust estimator as flown: flights recorded before meta.json named it flew the
+    # first port's noise learning
+    cfg.hover_noise = meta.get("hover_noise") or "fused"
     cfg.attempt_marker = None
     # the lag compensation as flown (replay built none before meta.json recorded it)
     if "lag_compensation" in data.get("outer_loop", {}):

@@ -357,7 +357,7 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
             "setpoints": cfg.setpoints, "control_rate_hz": cfg.control_rate_hz,
             "loop_sync": cfg.loop_sync, "loop_drive": cfg.loop_drive,
             "force_observer": observer, "velocity_blend": blend, "lag_compensation": lag_settings,
-            "duration_s": args.duration, "start_utc": log.dir.name,
+            "hover_noise": cfg.hover_noise, "duration_s": args.duration, "start_utc": log.dir.name,
             "python": sys.version.split()[0], "seed": None,
             "seed_note": "the service draws no random numbers; the bundled plant's seed is its "
                          "scenario's (plant_truth.csv, first row)"}

@@ -34,19 +34,36 @@ class HoverThrustStatus:
     fused: bool
 
 
+#: the measurement-noise learning: "residual" (PX4's, above: every sample, the recovery) or
+#: "fused" (the first port's: the innovation of fused samples only, noise within 0.01-2 m/s^2,
+#: starting at 0.5, no recovery). "fused" stays so that a flight recorded with it replays as flown
+#: (its meta.json has no ``hover_noise`` key); nothing new flies it.
+NOISE_LEARNING = ("residual", "fused")
+
+
 class HoverThrustEstimator:
     def __init__(self, hover_thrust_norm: float, *, g: float = 9.80665, init_std: float = 0.1,
-                 process_std_per_s: float = 0.0036, acc_noise_std: float = math.sqrt(5.0),
-                 gate: float = 3.0, bounds: tuple[float, float] = (0.1, 0.9)):
+                 process_std_per_s: float = 0.0036, acc_noise_std: float | None = None,
+                 gate: float = 3.0, bounds: tuple[float, float] = (0.1, 0.9),
+                 noise: str = "residual"):
         if not (bounds[0] <= hover_thrust_norm <= bounds[1]):
             raise ValueError(f"hover thrust {hover_thrust_norm} outside {bounds}")
+        if noise not in NOISE_LEARNING:
+            raise ValueError(f"noise learning {noise!r}: one of {NOISE_LEARNING}")
+        self.noise = noise
         self.g = float(g)
         self.bounds = (float(bounds[0]), float(bounds[1]))
         self.gate = float(gate)
         self._q = float(process_std_per_s) ** 2
+        if acc_noise_std is None:
+            acc_noise_std = math.sqrt(5.0) if noise == "residual" else 0.5
         self._r = float(acc_noise_std) ** 2
-        self._r_min = 1.0 ** 2            # PX4: acc_var within [1, 400] (m/s^2)^2
-        self._r_max = 20.0 ** 2
+        if noise == "residual":
+            self._r_min = 1.0 ** 2        # PX4: acc_var within [1, 400] (m/s^2)^2
+            self._r_max = 20.0 ** 2
+        else:
+            self._r_min = 0.01 ** 2
+            self._r_max = 2.0 ** 2
         self._residual_lpf = 0.0          # the residual's slow mean (PX4: 1 s)
         self._ratio_lpf = 0.0             # the signed test ratio, low-passed (PX4: 1 s)
         self.h = float(hover_thrust_norm)
@@ -68,6 +85,8 @@ class HoverThrustEstimator:
         s = h_jac * self.p * h_jac + self._r
         ratio = innov * innov / (self.gate * self.gate * s)
         fused = ratio <= 1.0 and thrust_up_norm > 0.0
+        if self.noise == "fused":
+            return self._update_fused(h_jac, s, innov, ratio, fused, dt_s)
         residual = innov
         if fused:
             k = self.p * h_jac / s
@@ -85,6 +104,20 @@ class HoverThrustEstimator:
         unbiased = residual - self._residual_lpf
         target = unbiased * unbiased + h_jac * self.p * h_jac
         self._r = min(max((1.0 - alpha) * self._r + alpha * target, self._r_min), self._r_max)
+        self.last = HoverThrustStatus(self.h, math.sqrt(self.p), innov, ratio, fused)
+        return self.last
+
+    def _update_fused(self, h_jac: float, s: float, innov: float, ratio: float, fused: bool,
+                      dt_s: float) -> HoverThrustStatus:
+        """The first port's update (``noise="fused"``), kept for the replay of flights flown with
+        it: the noise follows the innovation of fused samples only."""
+        if fused:
+            k = self.p * h_jac / s
+            self.h = min(max(self.h + k * innov, self.bounds[0]), self.bounds[1])
+            self.p = max((1.0 - k * h_jac) * self.p, 1e-8)
+        alpha = min(dt_s / 2.0, 1.0)
+        target = innov * innov - h_jac * self.p * h_jac if fused else self._r
+        self._r = min(max((1.0 - alpha) * self._r + alpha * max(target, 0.0), self._r_min), self._r_max)
         self.last = HoverThrustStatus(self.h, math.sqrt(self.p), innov, ratio, fused)
         return self.last
 

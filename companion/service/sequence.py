@@ -276,7 +276,7 @@ class Sequencer:
         if self.link.autopilot == "ardupilot":
             await self._check_ardupilot()
         hover0 = await self._read_hover_thrust()
-        self.hover = HoverThrustEstimator(min(max(hover0, 0.1), 0.9), g=self.g)
+        self.hover = HoverThrustEstimator(min(max(hover0, 0.1), 0.9), g=self.g, noise=cfg.hover_noise)
         self.event("hover_thrust", initial=hover0, estimate=cfg.hover_estimate)
         self.refs.home = self.snap.p.copy()
         self.event("home", p=self.refs.home)

@@ -54,7 +54,8 @@ def test_the_flight_step_callable_runs_every_phase_of_a_flight_and_again():
     again = [fn() for _ in range(n)]
     # THEN each call gives the SET_ATTITUDE_TARGET fields and a full log row, the phases of a
     # flight in order (hold, transition, tracking, end hold), and after the reset the same again
-    cols = rec.header(rec.columns(("p", "i", "d", "s")))
+    opts = info["outer_loop"]             # the shipped outer-loop options, with their columns
+    cols = rec.header(rec.columns(("p", "i", "d", "s"), opts["lag_compensation"], opts["force_observer"]))
     phases = [row[cols.index("phase")] for _, row in first]
     assert [p for k, p in enumerate(phases) if k == 0 or p != phases[k - 1]] == [1, 3, 4, 5]
     assert all(f["type_mask"] == sp.TYPE_MASK_RATES and len(row) == len(cols) for f, row in first)

@@ -34,7 +34,8 @@ def test_the_fast_flight_step_gives_the_array_implementations_setpoints_and_log_
     ref = np.load(REFERENCE)
     want_fields, want_rows = ref[f"{inner_loop}_fields"], ref[f"{inner_loop}_rows"]
     # GIVEN the whole flight step replaying the same 3 s flight
-    fn, info = bench.flight_step_callable(str(GAINS), inner_loop, flight_s=3.0)
+    # (the outer-loop options off: the reference predates them)
+    fn, info = bench.flight_step_callable(str(GAINS), inner_loop, flight_s=3.0, outer_loop="off")
     assert info["replayed_steps"] == len(want_rows)
     # WHEN each step is computed
     out = [fn() for _ in range(info["replayed_steps"])]

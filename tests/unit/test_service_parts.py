@@ -166,6 +166,19 @@ def test_the_hover_thrust_estimate_recovers_from_a_take_off_transient():
     assert est.h == pytest.approx(0.49, rel=0.02)
 
 
+def test_the_first_ports_noise_learning_kept_for_replay_is_the_one_that_locked_out():
+    # GIVEN the noise learning flights recorded before meta.json named it flew ("fused"), kept so
+    # that they replay as flown (test_replay holds them bit for bit)
+    rng = np.random.default_rng(2)
+    est = HoverThrustEstimator(0.49, noise="fused")
+    # WHEN it flies the same take-off transient
+    _hover_flight(est, 0.49, 10.0, rng, spike=(5, 6.0))
+    # THEN it shows the lock-out that "residual" fixed: still far from the truth after 10 s
+    assert abs(est.h - 0.49) > 0.05
+    with pytest.raises(ValueError, match="noise learning"):
+        HoverThrustEstimator(0.49, noise="other")
+
+
 def test_a_confident_but_wrong_hover_thrust_estimate_moves_again():
     # GIVEN an estimate that converged on 0.31 (a payload dropped, or a bad start)
     rng = np.random.default_rng(3)

@@ -170,7 +170,8 @@ def test_a_queued_log_record_gives_later_the_row_it_would_have_given_at_once(inn
     want = [at_once()[1] for _ in range(n)]
     records = [queued()[1] for _ in range(n)]
     # WHEN the rows are made from the records only after the whole flight was stepped
-    cols = rec.columns(_term_names())
+    opts = info["outer_loop"]             # the shipped options' columns too
+    cols = rec.columns(_term_names(), opts["lag_compensation"], opts["force_observer"])
     got = [rec.row_values(cols, r) for r in records]
     # THEN they are the same rows, bit for bit: nothing a record holds was changed by the steps
     # after it
