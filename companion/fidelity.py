@@ -526,10 +526,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="companion fidelity",
                                 description="the plant side by side with recorded PX4 SITL flights")
     p.add_argument("reference", metavar="REFERENCE_DIR", help="e.g. ../shared/reference/px4-sih")
-    # px4-sih-ekf2 by default: px4-sih with EKF2's structure in the estimator, whose velocity
-    # error (the part the position does not share drives the recorded vertical error) px4-sih's
-    # steady loop lacks (docs/plant.md)
-    p.add_argument("--scenario", default="px4-sih-ekf2", help="plant scenario [%(default)s]")
+    # px4-sih: EKF2's structure in the estimator, whose velocity error (the part the position
+    # does not share drives the recorded vertical error) px4-sih-loop's steady loop lacks
+    # (docs/plant.md)
+    p.add_argument("--scenario", default="px4-sih", help="plant scenario [%(default)s]")
     p.add_argument("--seeds", type=int, default=5, help="runs per part, medians reported [%(default)s]")
     p.add_argument("--parts", default=",".join(PARTS), help=f"comma list of {', '.join(PARTS)} [all]")
     p.add_argument("--out", default=None, metavar="DIR", help="fidelity.json and figures here")

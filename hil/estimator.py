@@ -35,7 +35,7 @@ Two fusions (``fusion``):
   correlation times 3.4-3.8 s; here 0.15 / 0.16 / 0.15 at hover). Each GPS velocity innovation
   also levels the attitude estimate (EKF2's tilt correction, ``ekf_tilt_gain_rad_s_m``: the
   steady-state gain of a tilt / velocity / position filter with EKF2_GYR_NOISE and EKF2_ACC_NOISE).
-  Used by the ``px4-sih-ekf2`` scenario (docs/plant.md: why ``px4-sih`` keeps ``loop``).
+  Used by the ``px4-sih`` scenario (``px4-sih-loop`` keeps ``loop``; docs/plant.md).
 
 The filter keeps the error (e_p, e_v) and the plant reports ``truth + error``. Seeded: one generator
 for every draw, from the plant's seed.

@@ -39,7 +39,7 @@ def _estimator_errors(scenario: dict, steps: list[int], seed: int = 0) -> np.nda
     """The position error the plant's own estimator adds to the telemetry, at each of ``steps``
     (physics step counts, rising): the Estimator the plant builds (its config, its seed), advanced
     at the plant's control ticks (``t_s`` = steps x dt, every ``ctrl_div`` steps, as
-    ``Plant._control_tick`` does) without the physics. Its ``loop`` fusion (px4-sih's) reads only
+    ``Plant._control_tick`` does) without the physics. Its ``loop`` fusion (px4-sih-loop's) reads only
     the time, never the vehicle's state: a flying plant adds this same sequence, which
     ``test_the_plants_estimate_error_is_its_estimator_run_on_its_control_ticks`` checks."""
     plant = Plant(scenario, seed=seed)
@@ -56,8 +56,8 @@ def _estimator_errors(scenario: dict, steps: list[int], seed: int = 0) -> np.nda
 
 
 def test_the_plants_estimate_error_is_its_estimator_run_on_its_control_ticks():
-    # GIVEN a px4-sih plant that arms, takes off and hovers (the physics, the cascade, telemetry)
-    sc = load_scenario("px4-sih")
+    # GIVEN a px4-sih-loop plant that arms, takes off and hovers (the physics, the cascade, telemetry)
+    sc = load_scenario("px4-sih-loop")
     plant = Plant(sc, seed=2)
     gcs = mavlink.MAVLink(None, srcSystem=1, srcComponent=195)
     for cmd, params in ((400, (1, 0, 0, 0, 0, 0, 0)), (22, (0, 0, 0, 0, float("nan"), float("nan"), float("nan")))):
@@ -80,9 +80,9 @@ def test_the_plants_estimate_error_is_its_estimator_run_on_its_control_ticks():
 
 
 def test_the_estimate_wanders_like_ekf2s_in_size_and_character():
-    # GIVEN the px4-sih scenario WHEN it hovers for 70 s, over 5 seeds (the plant's estimate
+    # GIVEN the px4-sih-loop scenario WHEN it hovers for 70 s, over 5 seeds (the plant's estimate
     # error, sampled at 50 Hz after the 20 steps of arm and take-off, as _hover samples it)
-    sc = load_scenario("px4-sih")
+    sc = load_scenario("px4-sih-loop")
     per_row = round(0.02 / Plant(sc).dt_s)
     steps = [20 + per_row * (r + 1) for r in range(int(70.0 / 0.02))]
     t = np.array(steps) * Plant(sc).dt_s
@@ -102,7 +102,7 @@ def test_the_estimate_wanders_like_ekf2s_in_size_and_character():
 
 def test_the_estimate_is_what_telemetry_sends_and_the_truth_csv_keeps_the_truth(tmp_path):
     path = tmp_path / "truth.csv"
-    plant, a = _hover(load_scenario("px4-sih"), 15.0, truth_csv=str(path))
+    plant, a = _hover(load_scenario("px4-sih-loop"), 15.0, truth_csv=str(path))
     assert np.abs(a[:, 4:7] - a[:, 1:4]).max() > 0.02                 # the estimate is not the truth
     # what the companion is sent is the onboard estimate: truth plus the estimator's error
     assert np.allclose(a[-1, 4:7], np.array(plant.x[0:3]) + np.array(plant.estimator.error_p), atol=1e-12)
@@ -122,7 +122,7 @@ def test_the_estimate_is_what_telemetry_sends_and_the_truth_csv_keeps_the_truth(
 
 
 def test_the_estimate_is_seeded_and_off_is_the_truth():
-    sc = load_scenario("px4-sih")
+    sc = load_scenario("px4-sih-loop")
     _, a = _hover(sc, 5.0, seed=3)
     _, b = _hover(sc, 5.0, seed=3)
     assert np.array_equal(a, b)
@@ -141,9 +141,9 @@ def test_a_bad_estimator_key_is_refused_with_the_key_named():
 
 
 def test_the_attitude_estimate_wanders_by_about_a_degree_and_telemetry_carries_it():
-    # GIVEN px4-sih (EKF2 against SIH in the reference: ~1 deg roll / pitch, a few deg of heading)
+    # GIVEN px4-sih-loop (EKF2 against SIH in the reference: ~1 deg roll / pitch, a few deg of heading)
     from companion.core import quaternion as quat
-    plant = Plant(load_scenario("px4-sih"), seed=1)
+    plant = Plant(load_scenario("px4-sih-loop"), seed=1)
     gcs = mavlink.MAVLink(None, srcSystem=1, srcComponent=195)
     for cmd, params in ((400, (1, 0, 0, 0, 0, 0, 0)), (22, (0, 0, 0, 0, float("nan"), float("nan"), float("nan")))):
         plant.feed(gcs.command_long_encode(1, 1, cmd, 0, *params).pack(gcs))
@@ -176,9 +176,9 @@ EKF2_VAR_PP = (0.042, 0.042, 0.087)
 
 
 def _estimator_at_hover(overrides: dict, seconds: float = 120.0, seed: int = 0):
-    """The px4-sih-ekf2 estimator alone, the vehicle hovering level: errors every 20 ms after 10 s."""
+    """The px4-sih estimator alone, the vehicle hovering level: errors every 20 ms after 10 s."""
     from hil.estimator import Estimator
-    cfg = {**load_scenario("px4-sih-ekf2")["estimator"], **overrides}
+    cfg = {**load_scenario("px4-sih")["estimator"], **overrides}
     est = Estimator(cfg, np.random.default_rng(seed))
     dt, rows = 0.004, []
     for k in range(int(seconds / dt)):
@@ -189,7 +189,7 @@ def _estimator_at_hover(overrides: dict, seconds: float = 120.0, seed: int = 0):
 
 
 def test_ekf2_the_velocity_estimate_errs_slowly_as_ekf2s_does():
-    # GIVEN px4-sih-ekf2's estimator WHEN the vehicle hovers, over 3 seeds
+    # GIVEN px4-sih's estimator WHEN the vehicle hovers, over 3 seeds
     stds, taus, shares = [], [], []
     for seed in range(3):
         _, a = _estimator_at_hover({}, seconds=90.0, seed=seed)
@@ -232,7 +232,7 @@ def test_ekf2_the_tilt_correction_bounds_the_wander():
 
 
 def test_ekf2_the_filter_covariance_is_ekf2s():
-    # GIVEN the px4-sih-ekf2 estimator WHEN it has run half a minute THEN each axis's velocity variance,
+    # GIVEN the px4-sih estimator WHEN it has run half a minute THEN each axis's velocity variance,
     # and the horizontal position variance, are within 30 % of what EKF2 logged in the reference
     # (the gains follow from them; vertically only the baro is fused, GPS height is not, so the
     # position variance is larger than EKF2's)
@@ -247,9 +247,9 @@ def test_ekf2_the_filter_covariance_is_ekf2s():
 
 
 def test_ekf2_starts_converged_without_a_velocity_jump():
-    # GIVEN the px4-sih-ekf2 estimator (EKF2 has run since boot when the vehicle takes off)
+    # GIVEN the px4-sih estimator (EKF2 has run since boot when the vehicle takes off)
     from hil.estimator import Estimator
-    cfg = load_scenario("px4-sih-ekf2")["estimator"]
+    cfg = load_scenario("px4-sih")["estimator"]
     est = Estimator(cfg, np.random.default_rng(0))
     start = [list(c) for c in est._cov]
     after, _ = _estimator_at_hover({}, seconds=30.0)
@@ -277,10 +277,10 @@ def test_ekf2_is_seeded():
 
 
 def test_the_heading_estimate_is_biased_as_ekf2s_on_sih():
-    # GIVEN px4-sih (EKF2's heading on SIH: +2.1 to +5.4 deg off in the reference's four flights)
+    # GIVEN px4-sih-loop (EKF2's heading on SIH: +2.1 to +5.4 deg off in the reference's four flights)
     from companion.core import quaternion as quat
     from hil.estimator import Estimator
-    cfg = load_scenario("px4-sih")["estimator"]
+    cfg = load_scenario("px4-sih-loop")["estimator"]
     est = Estimator(cfg, np.random.default_rng(0))
     yaws = []
     for k in range(int(60.0 / 0.004)):

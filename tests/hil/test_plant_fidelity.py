@@ -1,7 +1,7 @@
 """`companion fidelity` on the committed slice of the PX4 SITL reference (tests/data/px4-sih/, made
 with `--make-slice` from ../shared/reference/px4-sih/): the plant's px4-sih scenario held to the
 recorded flights with issue 14's thresholds (medians over 5 seeds), on fidelity's default scenario
-px4-sih-ekf2 (px4-sih with EKF2's structure in its estimator):
+px4-sih (EKF2's structure in its estimator; px4-sih-ekf2 before 2026-12-17):
 
 - step test, open loop: rise time per attitude axis within 20 %, overshoot within 5 percentage
   points, vertical acceleration per thrust step within 20 %;

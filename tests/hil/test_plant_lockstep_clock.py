@@ -17,7 +17,10 @@ from tests.hil.test_plant_lockstep import REPO, run
 
 
 def test_a_slow_plant_clock_lags_the_companion_s_trajectory_more(capsys):
-    args = ("--scenario", "px4-sih", "--trajectory", "spiral", "--duration", "6", "--seed", "1")
+    # the companion as companion fidelity flies it against the recording (none of the outer-loop
+    # options, as when this was written: the velocity blend puts 24 % of 6 s of z error above 1 Hz)
+    args = ("--scenario", "px4-sih", "--trajectory", "spiral", "--duration", "6", "--seed", "1",
+            "--force-observer", "off", "--lag-compensation", "off", "--velocity-blend", "off")
     same = run(capsys, *args)
     slow = run(capsys, *args, "--clock-ratio", "0.9")
     assert same["clock_ratio"] == 1.0 and slow["clock_ratio"] == 0.9
