@@ -50,7 +50,7 @@ from companion import report
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SETTINGS = REPO_ROOT / "configs" / "companion.yaml"
 
-EXIT_OK, EXIT_FAILSAFE, EXIT_PILOT = 0, 3, 4
+EXIT_OK, EXIT_FAILSAFE, EXIT_PILOT, EXIT_LINK_LOST = 0, 3, 4, 5
 KILLED = -signal.SIGKILL
 
 
@@ -373,9 +373,20 @@ def fly_case(case: Case, work: Path) -> dict:
             pr = cli_fly.prepare(_fly_args(settings, url, case.duration_s))
             summary = cli_fly.fly_prepared(pr, hook=_hook(case, plant, info), say=lambda t: None,
                                            install_signals=False)
+            if summary.get("exit_code") == EXIT_LINK_LOST:
+                # the heartbeat lost: the service stopped its stream and returned at once; the
+                # plant's offboard-loss failsafe (COM_OF_LOSS_T, 1 s) acts only after that, so
+                # it is left alone as long as after a killed companion (the row reads it)
+                time.sleep(OFFBOARD_LOSS_GRACE_S)
     finally:
         plant.stop()
     return _row(case, summary, truth, info, time.monotonic() - t0)
+
+
+#: how long the plant is left running after the service let go of the vehicle by stopping its
+#: stream (a SIGKILL, the heartbeat lost), so that its offboard-loss failsafe (COM_OF_LOSS_T 1 s)
+#: can act and be read from its truth file
+OFFBOARD_LOSS_GRACE_S = 3.0
 
 
 def _fly_and_kill(case: Case, settings: Path, url: str, info: dict) -> dict:
@@ -402,7 +413,7 @@ def _fly_and_kill(case: Case, settings: Path, url: str, info: dict) -> dict:
         if proc.poll() is None:
             proc.kill()
             proc.wait(10)
-    time.sleep(3.0)
+    time.sleep(OFFBOARD_LOSS_GRACE_S)
     flights = [d for d in (settings.parent / "flights").iterdir() if d.is_dir()]
     log_dir = str(flights[0]) if flights else ""
     summary = Path(log_dir) / "summary.json"
