@@ -240,6 +240,8 @@ class LagCompensation:
         self.horizon_z_s = 0.0
         self.horizon_ref_s = self.horizon_ref_z_s = 0.0   # the reference's (less the age)
         self.lead_f = (0.0, 0.0, 0.0)
+        # coefficients computed once per dt_s (and tau): the same floats as computed each step
+        self._pred_dt = self._cmd_key = self._gains_key = None
 
     @property
     def tau_s(self) -> float:
@@ -256,81 +258,109 @@ class LagCompensation:
         """``(p, v)`` as the controller is to see them (3-tuples): predicted ``h`` ahead with
         ``predict``, the velocity low-passed with ``rate_filter_s``. ``age_s``: the position
         message's age (nan or negative: 0)."""
-        x = dt_s / self.accel_blend_s
-        k = -math.expm1(-x)
-        # s F v on the grid: (v - F v) (e^x - 1) / dt_s, exact for a velocity ramp
-        d_gain = math.expm1(x) / dt_s
+        if dt_s != self._pred_dt:                   # the blend's coefficients, once per dt_s
+            x = dt_s / self.accel_blend_s
+            self._pred_dt = dt_s
+            # s F v on the grid: (v - F v) (e^x - 1) / dt_s, exact for a velocity ramp
+            self._pred_k = (-math.expm1(-x), math.expm1(x) / dt_s,
+                            -math.expm1(-dt_s / self.rate_filter_s) if self.rate_filter_s > 0.0
+                            else math.nan)
+        k, d_gain, kf = self._pred_k
+        v0, v1, v2 = v[0], v[1], v[2]
         vlp = self._v_lp
         if vlp is None:
-            vlp = self._v_lp = list(v)
+            vlp = self._v_lp = [v0, v1, v2]
         am, alp = self._am, self._am_lp
-        a0 = [0.0, 0.0, 0.0]
-        for i in range(3):
-            vlp[i] += k * (v[i] - vlp[i])
-            alp[i] += k * (am[i] - alp[i])
-            # (1 - F) a_m + s F v, with s F v = (v - F v) / T_b (its discrete form)
-            a0[i] = am[i] - alp[i] + (v[i] - vlp[i]) * d_gain
+        m0, m1, m2 = am
+        # (1 - F) a_m + s F v, with s F v = (v - F v) / T_b (its discrete form)
+        w = vlp[0] + k * (v0 - vlp[0])
+        l = alp[0] + k * (m0 - alp[0])
+        vlp[0], alp[0] = w, l
+        a00 = m0 - l + (v0 - w) * d_gain
+        w = vlp[1] + k * (v1 - vlp[1])
+        l = alp[1] + k * (m1 - alp[1])
+        vlp[1], alp[1] = w, l
+        a01 = m1 - l + (v1 - w) * d_gain
+        w = vlp[2] + k * (v2 - vlp[2])
+        l = alp[2] + k * (m2 - alp[2])
+        vlp[2], alp[2] = w, l
+        a02 = m2 - l + (v2 - w) * d_gain
         if self.rate_filter_s > 0.0:
             vf = self._v_f
             if vf is None:
                 vf = self._v_f = list(v)
-            kf = -math.expm1(-dt_s / self.rate_filter_s)
             for i in range(3):
                 vf[i] += kf * (v[i] - vf[i])
             v = (vf[0], vf[1], vf[2])
+            v0, v1, v2 = v
         if not self.predict_on:
             self.horizon_s = self.horizon_z_s = self.horizon_ref_s = self.horizon_ref_z_s = 0.0
             return p, v
         # nan compares False: 0; beyond MAX_AGE_S (stale: the failsafe's business) no further
         age = min(age_s, MAX_AGE_S) if age_s > 0.0 else 0.0
-        tau, tau_z = self.tau_s, self.thrust_tau_s
+        tau, tau_z = self.identifier.tau_s, self.thrust_tau_s
         hr = self.delay_s + self.horizon_tau * tau
         hrz = self.delay_s + self.horizon_tau * tau_z
         h, hz = age + hr, age + hrz
         self.horizon_s, self.horizon_z_s = h, hz
         self.horizon_ref_s, self.horizon_ref_z_s = hr, hrz
         ac = self._ac
-        gap = (ac[0] - am[0], ac[1] - am[1], ac[2] - am[2])
-        (px, py, _), (vx, vy, _) = predict_state(p, v, a0, gap, h, tau)
-        (_, _, pz), (_, _, vz) = predict_state(p, v, a0, gap, hz, tau_z)
-        return (px, py, pz), (vx, vy, vz)
+        # predict_state's sums, the horizontal axes over h (tau), the vertical over hz (tau_z)
+        key = (h, tau, hz, tau_z)
+        if key != self._gains_key:
+            self._gains_key = key
+            self._gains = horizon_gains(h, tau) + horizon_gains(hz, tau_z)
+        g1, g2, g1z, g2z = self._gains
+        hh, hhz = 0.5 * h * h, 0.5 * hz * hz
+        p0, p1, p2 = p[0], p[1], p[2]
+        gx, gy, gz = ac[0] - m0, ac[1] - m1, ac[2] - m2
+        return ((p0 + v0 * h + a00 * hh + gx * g2, p1 + v1 * h + a01 * hh + gy * g2,
+                 p2 + v2 * hz + a02 * hhz + gz * g2z),
+                (v0 + a00 * h + gx * g1, v1 + a01 * h + gy * g1, v2 + a02 * hz + gz * g1z))
 
     def reference(self, p_ref, v_ref, a_ref, jerk):
         """The reference the controller is to track, ``(p, v, a)`` (3-tuples; ``jerk`` None:
         taken as 0): with ``predict``, p and v at the horizon of the last :meth:`predict` less
         the telemetry age (the reference is the step's own, the state ``age`` older); with
         ``lead``, the acceleration ``a_ref + (delay_s + tau) j``."""
-        j = jerk if jerk is not None else (0.0, 0.0, 0.0)
+        j0, j1, j2 = jerk if jerk is not None else (0.0, 0.0, 0.0)
+        f0, f1, f2 = a_ref
         if self.predict_on:
             h, hz = self.horizon_ref_s, self.horizon_ref_z_s
             h2, h3 = 0.5 * h * h, h * h * h / 6.0
             hz2, hz3 = 0.5 * hz * hz, hz * hz * hz / 6.0
-            p_ref = (p_ref[0] + v_ref[0] * h + a_ref[0] * h2 + j[0] * h3,
-                     p_ref[1] + v_ref[1] * h + a_ref[1] * h2 + j[1] * h3,
-                     p_ref[2] + v_ref[2] * hz + a_ref[2] * hz2 + j[2] * hz3)
-            v_ref = (v_ref[0] + a_ref[0] * h + j[0] * h2, v_ref[1] + a_ref[1] * h + j[1] * h2,
-                     v_ref[2] + a_ref[2] * hz + j[2] * hz2)
+            u0, u1, u2 = v_ref
+            p_ref = (p_ref[0] + u0 * h + f0 * h2 + j0 * h3,
+                     p_ref[1] + u1 * h + f1 * h2 + j1 * h3,
+                     p_ref[2] + u2 * hz + f2 * hz2 + j2 * hz3)
+            v_ref = (u0 + f0 * h + j0 * h2, u1 + f1 * h + j1 * h2, u2 + f2 * hz + j2 * hz2)
         if not self.lead_on:
             self.lead_f = (0.0, 0.0, 0.0)
             return p_ref, v_ref, a_ref
         # the whole of delay + tau: the share of it the reference was taken ahead by is the
         # acceleration's there, the rest is the lag's inverse (predict or not, the same lead)
-        h, hz = self.delay_s + self.tau_s, self.delay_s + self.thrust_tau_s
-        lx, ly, lz = h * j[0], h * j[1], hz * j[2]
+        h, hz = self.delay_s + self.identifier.tau_s, self.delay_s + self.thrust_tau_s
+        lx, ly, lz = h * j0, h * j1, hz * j2
         self.lead_f = (lx, ly, lz)
-        return p_ref, v_ref, (a_ref[0] + lx, a_ref[1] + ly, a_ref[2] + lz)
+        return p_ref, v_ref, (f0 + lx, f1 + ly, f2 + lz)
 
     def commanded(self, accel, q_cmd, dt_s: float) -> None:
         """The acceleration the loop asked for this step (3 floats; the lag model follows it) and
         the attitude sent for it (a unit 4-tuple; the identification's input next step)."""
         self._q_cmd = q_cmd
-        ac = (float(accel[0]), float(accel[1]), float(accel[2]))
-        if not (math.isfinite(ac[0]) and math.isfinite(ac[1]) and math.isfinite(ac[2])):
+        c0, c1, c2 = accel[0], accel[1], accel[2]
+        if not (type(c0) is float and type(c1) is float and type(c2) is float):
+            c0, c1, c2 = float(c0), float(c1), float(c2)
+        if not (math.isfinite(c0) and math.isfinite(c1) and math.isfinite(c2)):
             return
-        self._ac = ac
-        a = -math.expm1(-dt_s / self.tau_s)
-        az = -math.expm1(-dt_s / self.thrust_tau_s) if self.thrust_tau_s > 0.0 else 1.0
+        self._ac = (c0, c1, c2)
+        key = (dt_s, self.identifier.tau_s)
+        if key != self._cmd_key:                # the lag model's coefficients, once per dt and tau
+            self._cmd_key = key
+            self._cmd_a = (-math.expm1(-dt_s / key[1]),
+                           -math.expm1(-dt_s / self.thrust_tau_s) if self.thrust_tau_s > 0.0 else 1.0)
+        a, az = self._cmd_a
         am = self._am
-        am[0] += a * (ac[0] - am[0])
-        am[1] += a * (ac[1] - am[1])
-        am[2] += az * (ac[2] - am[2])
+        am[0] += a * (c0 - am[0])
+        am[1] += a * (c1 - am[1])
+        am[2] += az * (c2 - am[2])

@@ -144,11 +144,17 @@ class _Base:
             raise ValueError(f"sample: t_s must be finite, got {t_s!r}")
         tau, td, tdd = ramped_time(t, self.ramp_s)
         p, dp, ddp = self._local(tau)
-        sg = self._sign
-        pos = tuple(sg[i] * p[i] + 0.0 for i in range(3))   # + 0.0: no -0.0
-        vel = tuple(sg[i] * dp[i] * td + 0.0 for i in range(3))
-        acc = tuple(sg[i] * (ddp[i] * td * td + dp[i] * tdd) + 0.0 for i in range(3))
-        yaw, yaw_rate = self._yaw(sg[0] * dp[0], sg[1] * dp[1], sg[0] * ddp[0], sg[1] * ddp[1], td)
+        return self._scaled(p, dp, ddp, td, tdd)
+
+    def _scaled(self, p, dp, ddp, td: float, tdd: float):
+        """The local path's (p, dp/dtau, d2p/dtau2) in NED at dtau/dt ``td``, d2tau/dt2 ``tdd``:
+        ``sample_f``'s (p, v, a, yaw, yaw_rate)."""
+        s0, s1, s2 = self._sign
+        pos = (s0 * p[0] + 0.0, s1 * p[1] + 0.0, s2 * p[2] + 0.0)     # + 0.0: no -0.0
+        vel = (s0 * dp[0] * td + 0.0, s1 * dp[1] * td + 0.0, s2 * dp[2] * td + 0.0)
+        acc = (s0 * (ddp[0] * td * td + dp[0] * tdd) + 0.0, s1 * (ddp[1] * td * td + dp[1] * tdd) + 0.0,
+               s2 * (ddp[2] * td * td + dp[2] * tdd) + 0.0)
+        yaw, yaw_rate = self._yaw(s0 * dp[0], s1 * dp[1], s0 * ddp[0], s1 * ddp[1], td)
         return pos, vel, acc, yaw, yaw_rate
 
     def jerk_f(self, t_s: float) -> tuple[float, float, float]:
@@ -159,15 +165,35 @@ class _Base:
         if not math.isfinite(t):
             raise ValueError(f"jerk_f: t_s must be finite, got {t_s!r}")
         tau, td, tdd = ramped_time(t, self.ramp_s)
-        tddd = ramped_jerk_time(t, self.ramp_s)
         d1, d2, d3 = self._local3(tau)
-        sg = self._sign
+        return self._jerk(d1, d2, d3, t, td, tdd)
+
+    def _jerk(self, d1, d2, d3, t: float, td: float, tdd: float) -> tuple[float, float, float]:
+        """``jerk_f``'s sum from the local path's first three derivatives."""
+        tddd = ramped_jerk_time(t, self.ramp_s)
+        s0, s1, s2 = self._sign
         k3, k2 = td * td * td, 3.0 * td * tdd
-        return tuple(sg[i] * (d3[i] * k3 + d2[i] * k2 + d1[i] * tddd) + 0.0 for i in range(3))
+        return (s0 * (d3[0] * k3 + d2[0] * k2 + d1[0] * tddd) + 0.0,
+                s1 * (d3[1] * k3 + d2[1] * k2 + d1[1] * tddd) + 0.0,
+                s2 * (d3[2] * k3 + d2[2] * k2 + d1[2] * tddd) + 0.0)
 
     def _local3(self, tau: float):
         """(dp/dtau, d2p/dtau2, d3p/dtau3) as 3-tuples in ``frame``."""
         raise NotImplementedError
+
+    def _local_all(self, tau: float):
+        """``_local(tau) + _local3(tau)``: the six 3-tuples (a subclass may share their sines)."""
+        return self._local(tau) + self._local3(tau)
+
+    def sample_jerk_f(self, t_s: float):
+        """``(sample_f(t_s), jerk_f(t_s))`` computed once (the ramp's time and the path's sines
+        shared): the same floats as the two calls."""
+        t = float(t_s)
+        if not math.isfinite(t):
+            raise ValueError(f"sample: t_s must be finite, got {t_s!r}")
+        tau, td, tdd = ramped_time(t, self.ramp_s)
+        p, dp, ddp, d1, d2, d3 = self._local_all(tau)
+        return self._scaled(p, dp, ddp, td, tdd), self._jerk(d1, d2, d3, t, td, tdd)
 
     def _yaw(self, tn: float, te: float, dtn: float, dte: float, td: float) -> tuple[float, float]:
         """Heading from the path's tangent (tn, te) = dp/dtau (NED north, east) and its derivative
@@ -219,6 +245,16 @@ class Spiral(_Base):
         return ((-r * w * s, r * w * c, self.climb_rate_m_s), (-r * w * w * c, -r * w * w * s, 0.0),
                 (r * w ** 3 * s, -r * w ** 3 * c, 0.0))
 
+    def _local_all(self, tau: float):
+        r, w = self.radius_m, self.omega_rad_s
+        th = w * tau + self.phase_rad
+        c, s = math.cos(th), math.sin(th)
+        vr = self.climb_rate_m_s
+        d1 = (-r * w * s, r * w * c, vr)
+        d2 = (-r * w * w * c, -r * w * w * s, 0.0)
+        return ((self.center_m[0] + r * c, self.center_m[1] + r * s, self.z0_m + vr * tau), d1, d2,
+                d1, d2, (r * w ** 3 * s, -r * w ** 3 * c, 0.0))
+
 
 class Figure8(_Base):
     """Lemniscate of Gerono: ``x = cx + ax sin(th)``, ``y = cy + ay sin(2 th)``, z constant."""
@@ -250,6 +286,16 @@ class Figure8(_Base):
         w = self.omega_rad_s
         s1, c1, s2, c2 = self._angles(tau)
         return ((ax * w * c1, 2.0 * ay * w * c2, 0.0), (-ax * w * w * s1, -4.0 * ay * w * w * s2, 0.0),
+                (-ax * w ** 3 * c1, -8.0 * ay * w ** 3 * c2, 0.0))
+
+    def _local_all(self, tau: float):
+        ax, ay = self.amplitude_m
+        w = self.omega_rad_s
+        s1, c1, s2, c2 = self._angles(tau)
+        cx, cy, cz = self.center_m
+        d1 = (ax * w * c1, 2.0 * ay * w * c2, 0.0)
+        d2 = (-ax * w * w * s1, -4.0 * ay * w * w * s2, 0.0)
+        return ((cx + ax * s1, cy + ay * s2, cz), d1, d2, d1, d2,
                 (-ax * w ** 3 * c1, -8.0 * ay * w ** 3 * c2, 0.0))
 
 

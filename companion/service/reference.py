@@ -101,8 +101,16 @@ class FlightReference:
             return Reference(p, v, a, yaw, t - self.transition.duration_s, j)
         if state is State.TRACKING:
             t = self.traj_time(k)
-            p, v, a, yaw = self.sample_f(t)
-            return Reference(p, v, a, yaw, t, self.jerk_f(t) if self.with_jerk else None)
+            both = getattr(self.trajectory, "sample_jerk_f", None) if self.with_jerk else None
+            if both is None:
+                p, v, a, yaw = self.sample_f(t)
+                return Reference(p, v, a, yaw, t, self.jerk_f(t) if self.with_jerk else None)
+            # the sample and its jerk in one (the same floats as sample_f and jerk_f)
+            (p, v, a, yaw, _), j = both(t)
+            if self.origin == "home":
+                h0, h1, h2 = self.home.tolist()
+                p = (p[0] + h0, p[1] + h1, p[2] + h2)
+            return Reference(p, v, a, float(yaw), t, j)
         if state is State.END_HOLD:
             return Reference(self.hold_p, _ZERO, _ZERO, self.hold_yaw, self.traj_time(k))
         return Reference(self.hold_p, _ZERO, _ZERO, self.hold_yaw, math.nan)

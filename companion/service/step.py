@@ -88,17 +88,19 @@ class StepInfo:
         return self.reference.t if self.reference is not None else math.nan
 
 
+_NAN3, _NAN5 = (math.nan,) * 3, (math.nan,) * 5     # StepInfo's defaults, for the fields unset
+
 #: the flight log's ``force_obs_state``: reset or not fusing / fusing / holding its value (saturated)
 OBSERVER_OFF, OBSERVER_ACTIVE, OBSERVER_FROZEN = 0, 1, 2
 
 
 def _finite(*arrays) -> bool:
     """Every component of these 1-D arrays (or sequences) is finite (floats, no temporaries)."""
+    isfinite = math.isfinite
     try:
         for a in arrays:
-            for c in (a.tolist() if type(a) is np.ndarray else a):
-                if not math.isfinite(c):
-                    return False
+            if not all(map(isfinite, a.tolist() if type(a) is np.ndarray else a)):
+                return False
     except TypeError:                 # not a flat sequence of numbers: the full check says why
         return False
     return True
@@ -194,12 +196,23 @@ class ControlStep:
         obs = self.observer
         offset = force = None
         if obs is not None:
-            force = self._observe(snap.position_count, v, q, hover_norm, dt_s, observe)
+            # the observer's step on the thrust last sent (its estimate, m/s^2 NED); frozen if a
+            # limit acted on that step; reset (zero) while the autopilot does not fly our thrust
+            thrust, limited = self._sent
+            if not observe or not math.isfinite(thrust):
+                obs.reset()
+                force = obs.estimate
+            else:
+                count = snap.position_count
+                fresh = count != self._position_count
+                self._position_count = count
+                ax, ay, az = thrust_accel(thrust, hover_norm, self.g, q[0], q[1], q[2], q[3])
+                force = obs.update(v[0], v[1], v[2], ax, ay, az, dt_s, limited, fresh)
             offset = (-force[0], -force[1], -force[2])
         blend = self.blend
         if blend is not None:
             count = snap.position_count
-            blend.update(p, v, dt_s, fresh=count != self._blend_count)
+            blend.update(p, v, dt_s, count != self._blend_count)
             self._blend_count = count
         lag = self.lag
         if lag is None:
@@ -208,15 +221,17 @@ class ControlStep:
             cmd = self.position_loop.update(ref.p, ref.v, ref.a, ref.yaw, p, v, dt_s,
                                             accel_offset=offset)
         else:
-            if math.isfinite(ref.t):         # the autopilot follows the stream: identify
+            if lag.identify and math.isfinite(ref.t):   # the autopilot follows the stream: identify
                 lag.observe(sp.unit4(q), dt_s)
             # the prediction on the telemetry as it is (its measured acceleration is the
             # velocity's derivative); the blend's residual added to the predicted velocity
-            p, v = lag.predict(tuple(p), tuple(v), age_s, dt_s)
+            p, v = lag.predict(p, v, age_s, dt_s)
             if blend is not None:
-                v = _plus(v, blend.residual)
-            rp, rv, ra = lag.reference(tuple(_floats(ref.p)), tuple(_floats(ref.v)),
-                                       tuple(_floats(ref.a)), ref.j)
+                v = (v[0] + blend.rx, v[1] + blend.ry, v[2] + blend.rz)
+            rp, rv, ra = ref.p, ref.v, ref.a
+            if type(rp) is not tuple or type(rv) is not tuple or type(ra) is not tuple:
+                rp, rv, ra = tuple(_floats(rp)), tuple(_floats(rv)), tuple(_floats(ra))
+            rp, rv, ra = lag.reference(rp, rv, ra, ref.j)
             cmd = self.position_loop.update(rp, rv, ra, ref.yaw, p, v, dt_s, accel_offset=offset)
         # |f| = thrust / m: the mass cancels in the normalised thrust
         thrust_norm = hover_norm * cmd.thrust_n / weight
@@ -233,33 +248,17 @@ class ControlStep:
         if lag is None and obs is None and blend is None:
             return setp, StepInfo(reference=ref, command=cmd, q_target=q_target,
                                   thrust_norm_raw=thrust_norm)
-        extra = {}
+        lag_v, force_v, state, blend_r = _NAN5, _NAN3, OBSERVER_OFF, _NAN3
         if lag is not None:
             lag.commanded(cmd.accel_f, q_target, dt_s)
-            extra["lag"] = (lag.horizon_s, lag.tau_s, *lag.lead_f)
+            lead = lag.lead_f
+            lag_v = (lag.horizon_s, lag.identifier.tau_s, lead[0], lead[1], lead[2])
         if obs is not None:
             self._sent = (setp.thrust_norm if observe else math.nan,
                           cmd.saturated or setp.tilt_limited or setp.thrust_limited)
-            extra["force_f"] = force
-            extra["observer_state"] = (OBSERVER_OFF if not obs.active else OBSERVER_FROZEN
-                                       if obs.frozen else OBSERVER_ACTIVE)
+            force_v = force
+            if obs.active:
+                state = OBSERVER_FROZEN if obs.frozen else OBSERVER_ACTIVE
         if blend is not None:
-            extra["blend_r"] = blend.residual
-        return setp, StepInfo(reference=ref, command=cmd, q_target=q_target,
-                              thrust_norm_raw=thrust_norm, **extra)
-
-    def _observe(self, position_count: int, v, q, hover_norm: float, dt_s: float, observe: bool):
-        """The force observer's step on the thrust last sent (its estimate, m/s^2 NED); frozen if
-        a limit acted on that step; reset (zero) while the autopilot does not fly our thrust.
-        ``v``, ``q``: the step's telemetry as floats (read once in :meth:`compute`)."""
-        obs = self.observer
-        thrust, limited = self._sent
-        if not observe or not math.isfinite(thrust):
-            obs.reset()
-            return obs.estimate
-        qw, qx, qy, qz = q
-        ax, ay, az = thrust_accel(thrust, hover_norm, self.g, qw, qx, qy, qz)
-        vx, vy, vz = v
-        fresh = position_count != self._position_count
-        self._position_count = position_count
-        return obs.update(vx, vy, vz, ax, ay, az, dt_s, frozen=limited, fresh=fresh)
+            blend_r = (blend.rx, blend.ry, blend.rz)
+        return setp, StepInfo(ref, cmd, q_target, thrust_norm, lag_v, force_v, state, blend_r)

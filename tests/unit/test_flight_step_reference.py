@@ -7,6 +7,12 @@ transition, tracking, end hold) as :func:`companion.bench.flight_step_callable` 
 35f73f6, when ``companion/service/step.py``, ``setpoint.py`` and ``recorder.py`` computed on numpy
 arrays (written by running that commit's code). The step of today, replaying the same flight,
 must give the same numbers: same setpoints, same gates, same log.
+
+``shipped_options.npz`` beside it holds the same for the step with the three outer-loop options
+(force observer, lag compensation with the reference's jerk, velocity blend) as
+configs/companion.yaml shipped them at 3ac9a6b, written by running 3ac9a6b's code before the
+options' hot paths were made cheaper (issue 10); today's step must give its numbers too. (If the
+shipped outer_loop settings change on purpose, regenerate it from the code before the change.)
 """
 from __future__ import annotations
 
@@ -19,6 +25,7 @@ import pytest
 from companion import bench
 
 REFERENCE = Path(__file__).resolve().parents[1] / "data" / "flight_step" / "reference.npz"
+SHIPPED_OPTIONS = REFERENCE.parent / "shipped_options.npz"
 #: the gain file the reference was computed with (configs/gains/z410-fopid-splane.yaml at 35f73f6;
 #: the preset has been retuned since)
 GAINS = REFERENCE.parent / "z410-fopid-splane.yaml"
@@ -29,18 +36,25 @@ def _flat(fields: dict) -> list[float]:
             fields["body_pitch_rate"], fields["body_yaw_rate"], fields["thrust"]]
 
 
+def _replay(inner_loop: str, outer_loop: str, n_want: int):
+    """``flight_step_callable``'s 3 s flight on the reference's gains, every step: its info, the
+    fields and the rows as arrays."""
+    fn, info = bench.flight_step_callable(str(GAINS), inner_loop, flight_s=3.0, outer_loop=outer_loop)
+    assert info["replayed_steps"] == n_want
+    out = [fn() for _ in range(info["replayed_steps"])]
+    fields = np.array([_flat(f) for f, _ in out], dtype=float)
+    rows = np.array([[float(x) for x in r] for _, r in out], dtype=float)
+    return info, fields, rows
+
+
 @pytest.mark.parametrize("inner_loop", ["autopilot", "companion"])
 def test_the_fast_flight_step_gives_the_array_implementations_setpoints_and_log_rows(inner_loop):
     ref = np.load(REFERENCE)
     want_fields, want_rows = ref[f"{inner_loop}_fields"], ref[f"{inner_loop}_rows"]
     # GIVEN the whole flight step replaying the same 3 s flight
     # (the outer-loop options off: the reference predates them)
-    fn, info = bench.flight_step_callable(str(GAINS), inner_loop, flight_s=3.0, outer_loop="off")
-    assert info["replayed_steps"] == len(want_rows)
     # WHEN each step is computed
-    out = [fn() for _ in range(info["replayed_steps"])]
-    fields = np.array([_flat(f) for f, _ in out], dtype=float)
-    rows = np.array([[float(x) for x in r] for _, r in out], dtype=float)
+    info, fields, rows = _replay(inner_loop, "off", len(want_rows))
     # THEN every field sent and every logged value is the reference's (nan where it had nan)
     assert fields.shape == want_fields.shape and rows.shape == want_rows.shape
     np.testing.assert_allclose(fields, want_fields, rtol=0, atol=1e-12)
@@ -48,6 +62,26 @@ def test_the_fast_flight_step_gives_the_array_implementations_setpoints_and_log_
     # and the flight went through every phase that streams
     phases = set(rows[:, 3].astype(int).tolist())
     assert {1, 3, 4, 5} <= phases
+
+
+@pytest.mark.parametrize("inner_loop", ["autopilot", "companion"])
+def test_the_step_with_the_shipped_options_gives_the_fixtures_setpoints_and_log_rows(inner_loop):
+    ref = np.load(SHIPPED_OPTIONS)
+    want_fields, want_rows = ref[f"{inner_loop}_fields"], ref[f"{inner_loop}_rows"]
+    # GIVEN the whole flight step with the three outer-loop options replaying the same 3 s flight
+    # WHEN each step is computed
+    info, fields, rows = _replay(inner_loop, "shipped", len(want_rows))
+    assert info["outer_loop"] == {"force_observer": True, "lag_compensation": True,
+                                  "velocity_blend": True}
+    # THEN every field sent and every logged value is the fixture's (nan where it had nan)
+    assert fields.shape == want_fields.shape and rows.shape == want_rows.shape
+    np.testing.assert_allclose(fields, want_fields, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rows, want_rows, rtol=0, atol=1e-12)
+    # and the flight went through every phase that streams, the options' logged values (the
+    # lag's horizon, tau and lead, the observer's estimate and state: the last 9 columns) finite
+    # while tracking
+    assert {1, 3, 4, 5} <= set(rows[:, 3].astype(int).tolist())
+    assert np.isfinite(rows[rows[:, 3] == 4][:, -9:]).all()
 
 
 def _gate_with_arrays(q_d, tilt_max_rad):
