@@ -210,14 +210,16 @@ class ControlStep:
                 force = obs.update(v[0], v[1], v[2], ax, ay, az, dt_s, limited, fresh)
             offset = (-force[0], -force[1], -force[2])
         blend = self.blend
+        blend_r = None
         if blend is not None:
             count = snap.position_count
             blend.update(p, v, dt_s, count != self._blend_count)
             self._blend_count = count
+            blend_r = (blend.rx, blend.ry, blend.rz)   # the residual, added to the loop's velocity
         lag = self.lag
         if lag is None:
-            if blend is not None:
-                v = _plus(v, blend.residual)
+            if blend_r is not None:
+                v = _plus(v, blend_r)
             cmd = self.position_loop.update(ref.p, ref.v, ref.a, ref.yaw, p, v, dt_s,
                                             accel_offset=offset)
         else:
@@ -226,8 +228,8 @@ class ControlStep:
             # the prediction on the telemetry as it is (its measured acceleration is the
             # velocity's derivative); the blend's residual added to the predicted velocity
             p, v = lag.predict(p, v, age_s, dt_s)
-            if blend is not None:
-                v = (v[0] + blend.rx, v[1] + blend.ry, v[2] + blend.rz)
+            if blend_r is not None:
+                v = _plus(v, blend_r)
             rp, rv, ra = ref.p, ref.v, ref.a
             if type(rp) is not tuple or type(rv) is not tuple or type(ra) is not tuple:
                 rp, rv, ra = tuple(_floats(rp)), tuple(_floats(rv)), tuple(_floats(ra))
@@ -248,7 +250,7 @@ class ControlStep:
         if lag is None and obs is None and blend is None:
             return setp, StepInfo(reference=ref, command=cmd, q_target=q_target,
                                   thrust_norm_raw=thrust_norm)
-        lag_v, force_v, state, blend_r = _NAN5, _NAN3, OBSERVER_OFF, _NAN3
+        lag_v, force_v, state = _NAN5, _NAN3, OBSERVER_OFF
         if lag is not None:
             lag.commanded(cmd.accel_f, q_target, dt_s)
             lead = lag.lead_f
@@ -259,6 +261,6 @@ class ControlStep:
             force_v = force
             if obs.active:
                 state = OBSERVER_FROZEN if obs.frozen else OBSERVER_ACTIVE
-        if blend is not None:
-            blend_r = (blend.rx, blend.ry, blend.rz)
+        if blend_r is None:
+            blend_r = _NAN3
         return setp, StepInfo(ref, cmd, q_target, thrust_norm, lag_v, force_v, state, blend_r)
