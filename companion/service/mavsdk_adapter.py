@@ -42,6 +42,10 @@ from companion.service.link import CommandDenied, LinkError
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_IN_PROGRESS = 5
+#: writes of the take-off altitude (an idempotent parameter write) before its refusal stands
+TAKEOFF_ALTITUDE_TRIES = 3
+#: the results of a write whose echo may only have been lost (MAVSDK ActionResult names)
+_RETRIED_WRITE_RESULTS = ("TIMEOUT", "PARAMETER_ERROR")
 
 Tap = Callable[[str, int, int, "dict | str"], None]   # (name, system_id, component_id, fields or JSON)
 
@@ -327,9 +331,25 @@ class MavsdkLink:
         await self._action_call("arm", self._need(self._action).arm_async, 10.0)
 
     async def takeoff(self, altitude_m: float) -> None:
+        """Set the take-off altitude, then take off.
+
+        Setting the altitude is a parameter write on PX4 (MIS_TAKEOFF_ALT), acknowledged by a
+        PARAM_VALUE: on a lossy link MAVSDK's own retries and every echo can be lost while the
+        write took. Writing the same value again is harmless, so a write that timed out
+        (``TIMEOUT``, or ``PARAMETER_ERROR``, MAVSDK's name for a parameter write that got no echo)
+        is tried up to :data:`TAKEOFF_ALTITUDE_TRIES` times; any other refusal, or the last
+        attempt's, is raised. The take-off command itself is not repeated here (the sequence
+        tells a lost acknowledgement from a refusal by what the vehicle does)."""
         action = self._need(self._action)
-        await self._action_call("set takeoff altitude",
-                                lambda cb: action.set_takeoff_altitude_async(float(altitude_m), cb), 10.0)
+        for attempt in range(1, TAKEOFF_ALTITUDE_TRIES + 1):
+            try:
+                await self._action_call(
+                    "set takeoff altitude",
+                    lambda cb: action.set_takeoff_altitude_async(float(altitude_m), cb), 10.0)
+                break
+            except CommandDenied as exc:
+                if exc.result not in _RETRIED_WRITE_RESULTS or attempt == TAKEOFF_ALTITUDE_TRIES:
+                    raise
         await self._action_call("takeoff", action.takeoff_async, 10.0)
 
     async def land(self) -> None:
