@@ -107,9 +107,10 @@ class CsvLog:
         self._file.flush()
         self.rows += 1
 
-    def write_rows(self, rows) -> None:
-        """Several rows (sequences in column order), then one flush: the same text as
-        :meth:`write_row` for each (``csv`` writes a float as its ``repr``, as ``_format`` does)."""
+    def write_rows(self, rows, flush: bool = True) -> None:
+        """Several rows (sequences in column order), then one flush (``flush=False``: left in the
+        file's buffer for :meth:`flush`): the same text as :meth:`write_row` for each (``csv``
+        writes a float as its ``repr``, as ``_format`` does)."""
         n = len(self.columns)
         out = []
         for values in rows:
@@ -118,8 +119,12 @@ class CsvLog:
                 raise ValueError(f"a row has {n} values, got {len(row)}")
             out.append(row)
         self._writer.writerows(out)
-        self._file.flush()
+        if flush:
+            self._file.flush()
         self.rows += len(out)
+
+    def flush(self) -> None:
+        self._file.flush()
 
     def close(self) -> None:
         if not self._file.closed:

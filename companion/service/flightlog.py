@@ -2,8 +2,8 @@
 
 - ``flight.csv``   one row per control step (header with units; ``companion.report.CsvLog``);
                    ``companion report DIR`` reads it. The control loop only queues each step's
-                   record (:class:`RowWriter`); a thread of its own turns the records into rows
-                   and writes and flushes them every quarter second, so that a crash (SIGKILL)
+                   record (:class:`RowWriter`); a thread of its own turns each record into its row
+                   as it comes and flushes the file every quarter second, so that a crash (SIGKILL)
                    loses at most the last quarter second and a normal close loses nothing;
 - ``events.jsonl`` one JSON object per line (modes, failsafes, warnings, MAVSDK log lines),
                    flushed every line;
@@ -217,10 +217,19 @@ class TlogWriter:
 
 class RowWriter:
     """flight.csv's rows off the control loop: ``put(record, to_values)`` queues one step's record
-    (any thread; a ``SimpleQueue`` put, no formatting, no I/O); the writer thread turns the
-    records into values with ``to_values``, writes them and flushes every ``flush_s``.
-    ``close()`` writes what is queued, then stops. The first failure (ENOSPC) stops the writing
-    and is handed to ``on_error(exc)`` once (on the writer thread); later records are dropped."""
+    (any thread; a ``SimpleQueue`` put, no formatting, no I/O); the writer thread takes each
+    record as it comes, turns it into values with ``to_values``, writes it into the file's buffer,
+    and flushes the file every ``flush_s``. ``close()`` writes what is queued, then stops. The
+    first failure (ENOSPC) stops the writing and is handed to ``on_error(exc)`` once (on the
+    writer thread); later records are dropped.
+
+    One row at a time, not a batch per flush: the loop queues a step's record after its send, so
+    the row is made while the loop waits for its next tick, and the thread holds the GIL for one
+    row (tens of microseconds) before it blocks on the queue again. A quarter second's batch (62
+    rows at 250 Hz) held it for milliseconds, and every tick that fell in the batch waited for
+    the GIL at each of its system calls (the switch interval, 0.5 ms, each time)."""
+
+    _STOP = object()
 
     def __init__(self, csv: CsvLog, flush_s: float = 0.25):
         self._csv = csv
@@ -237,36 +246,61 @@ class RowWriter:
     def put(self, record, to_values: Callable[[Any], Sequence]) -> None:
         self._q.put((record, to_values))
 
+    def _failed(self, exc: BaseException) -> None:
+        self.failed = True
+        if self.on_error is not None:
+            try:
+                self.on_error(exc)
+            except Exception:
+                pass
+
+    def _write(self, batch: list, flush: bool) -> None:
+        """``batch``'s rows into the file (under the lock); a failure is never raised."""
+        if self.failed:
+            return
+        try:
+            if batch:
+                self._csv.write_rows([to_values(rec) for rec, to_values in batch], flush=flush)
+                self.written += len(batch)
+            elif flush:
+                self._csv.flush()
+        except Exception as exc:        # a full disk, a closed file: never raised to the loop
+            self._failed(exc)
+
     def flush(self) -> None:
-        """Write what is queued now (on the caller's thread)."""
+        """Write what is queued now, and flush the file (on the caller's thread)."""
         with self._lock:
             batch = []
             while True:
                 try:
-                    batch.append(self._q.get_nowait())
+                    item = self._q.get_nowait()
                 except queue.Empty:
                     break
-            if not batch or self.failed:
-                return
-            try:
-                self._csv.write_rows([to_values(rec) for rec, to_values in batch])
-                self.written += len(batch)
-            except Exception as exc:        # a full disk, a closed file: never raised to the loop
-                self.failed = True
-                if self.on_error is not None:
-                    try:
-                        self.on_error(exc)
-                    except Exception:
-                        pass
+                if item is not self._STOP:
+                    batch.append(item)
+            self._write(batch, flush=True)
 
     def _run(self) -> None:
-        while not self._stop.wait(self._flush_s):
-            self.flush()
+        next_flush = monotonic_s() + self._flush_s
+        while not self._stop.is_set():
+            try:
+                item = self._q.get(timeout=max(0.0, next_flush - monotonic_s()))
+            except queue.Empty:
+                item = None
+            if item is self._STOP:
+                break
+            with self._lock:
+                if item is not None:
+                    self._write([item], flush=False)
+                if monotonic_s() >= next_flush:
+                    self._write([], flush=True)
+                    next_flush = monotonic_s() + self._flush_s
         self.flush()
 
     def close(self, timeout_s: float = 5.0) -> None:
         if self._thread.is_alive():
             self._stop.set()
+            self._q.put(self._STOP)
             self._thread.join(timeout_s)
         self.flush()
 
