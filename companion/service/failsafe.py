@@ -88,11 +88,15 @@ def check_heartbeat(now_s: float, heartbeat_rx_s: float | None, cfg: FailsafeCon
 
 def check_geofence(p_ned, home_ned, cfg: FailsafeConfig) -> Verdict | None:
     """Cylinder around home: radius, and height above home within [alt_min, alt_max]."""
-    d = np.asarray(p_ned, dtype=float) - np.asarray(home_ned, dtype=float)
-    if not np.all(np.isfinite(d)):
+    # plain floats (the loop checks this every tick before it sends: a few microseconds, against
+    # tens for the same arithmetic on 3-element arrays); the same IEEE differences
+    px, py, pz = p_ned.tolist() if type(p_ned) is np.ndarray else map(float, p_ned)
+    hx, hy, hz = home_ned.tolist() if type(home_ned) is np.ndarray else map(float, home_ned)
+    dx, dy, dz = px - hx, py - hy, pz - hz
+    if not (math.isfinite(dx) and math.isfinite(dy) and math.isfinite(dz)):
         return None          # a non-finite position is check_finite's (non_finite), not a breach
-    horizontal = math.hypot(d[0], d[1])
-    height = -d[2]
+    horizontal = math.hypot(dx, dy)
+    height = -dz
     if horizontal > cfg.geofence_radius_m:
         return Verdict(Failsafe.GEOFENCE, f"{horizontal:.1f} m from home (radius "
                                           f"{cfg.geofence_radius_m} m)")
