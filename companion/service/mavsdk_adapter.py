@@ -196,6 +196,26 @@ class MavsdkLink:
         return plugin
 
     # -- streams ------------------------------------------------------------------------------
+    def _subscribe(self, message_name: str, sink: Callable[[float, str], None]):
+        """MAVSDK's subscription to ``message_name`` from the target: each message is stamped on
+        MAVSDK's thread (the service's clock) and ``sink(rx_time_s, fields JSON)`` runs on the
+        calling loop's thread (one ``call_soon_threadsafe``). Returns the handle."""
+        direct = self._need(self._direct)
+        loop = asyncio.get_running_loop()
+        sysid, compid = self.target_system, self.target_component
+        now = stamper(self.clock)          # the service's clock, callable on MAVSDK's threads
+
+        def on_message(msg: MavlinkMessage, _ud) -> None:
+            rx = now()
+            if msg.system_id != sysid or msg.component_id != compid:
+                return
+            try:
+                loop.call_soon_threadsafe(sink, rx, msg.fields_json)
+            except RuntimeError:      # the loop is closed: the flight is over
+                pass
+
+        return direct.subscribe_message(message_name, on_message)
+
     async def stream(self, message_name: str) -> AsyncIterator[tuple[float, dict]]:
         """Every ``message_name`` from the autopilot as ``(rx_time_s, fields)``; runs until closed."""
         direct = self._need(self._direct)
@@ -205,23 +225,38 @@ class MavsdkLink:
             async for item in self._heartbeats(loop, queue):
                 yield item
             return
-        sysid, compid = self.target_system, self.target_component
-        now = stamper(self.clock)          # the service's clock, callable on MAVSDK's threads
-
-        def on_message(msg: MavlinkMessage, _ud) -> None:
-            rx = now()
-            if msg.system_id != sysid or msg.component_id != compid:
-                return
-            try:
-                loop.call_soon_threadsafe(queue.put_nowait, (rx, msg.fields_json))
-            except RuntimeError:      # the loop is closed: the flight is over
-                pass
-
-        handle = direct.subscribe_message(message_name, on_message)
+        handle = self._subscribe(message_name, lambda rx, text: queue.put_nowait((rx, text)))
         try:
             async for item in _decoded(queue):
                 yield item
         finally:
+            if not self._closed:
+                direct.unsubscribe_message(handle)
+
+    async def deliver(self, message_name: str, handler: Callable[[float, dict], None]) -> None:
+        """Every ``message_name`` but HEARTBEAT (which :meth:`stream` fans out from the link's
+        own subscription) handed to ``handler(rx_time_s, fields)`` on the loop straight from
+        MAVSDK's callback: one ``call_soon_threadsafe`` and the JSON, no queue and no task between
+        (the control loop's driving message reaches its tick one loop iteration sooner, with one
+        GIL hand-over fewer). Bad JSON is skipped; an exception of ``handler`` is the loop's. Runs
+        until cancelled; nothing is handed over after that."""
+        direct = self._need(self._direct)
+        live = True
+
+        def sink(rx: float, text: str) -> None:
+            if not live:               # queued by MAVSDK's thread before the unsubscribe
+                return
+            try:
+                fields = json.loads(text)
+            except ValueError:
+                return
+            handler(rx, fields)
+
+        handle = self._subscribe(message_name, sink)
+        try:
+            await asyncio.get_running_loop().create_future()
+        finally:
+            live = False
             if not self._closed:
                 direct.unsubscribe_message(handle)
 

@@ -202,16 +202,26 @@ class FlightService(Sequencer, FailsafeActions, ControlLoop):
 
     # ------------------------------------------------------------------ telemetry and modes
     async def _pump(self, name: str, handler: Callable[[float, dict], None]) -> None:
+        """Each ``name`` message to ``handler``: handed over by the link straight from its
+        callback when it can (``deliver``: no queue or task between; not for HEARTBEAT, which the
+        link's stream starts with the one it holds), else read from its ``stream``."""
+        def take(rx_s: float, fields: dict) -> None:
+            try:
+                handler(rx_s, fields)
+            except Exception as exc:          # a malformed message must not kill the stream
+                self.event("warning", what=f"{name} handler", error=repr(exc))
+            if self._telemetry_waiters:       # a wait on what the telemetry says (_wait_for)
+                for fut in self._telemetry_waiters:
+                    if not fut.done():
+                        fut.set_result(None)
+
+        deliver = getattr(self.link, "deliver", None)
+        if deliver is not None and name != "HEARTBEAT":
+            await deliver(name, take)
+            return
         async with contextlib.aclosing(self.link.stream(name)) as stream:
             async for rx_s, fields in stream:
-                try:
-                    handler(rx_s, fields)
-                except Exception as exc:      # a malformed message must not kill the stream
-                    self.event("warning", what=f"{name} handler", error=repr(exc))
-                if self._telemetry_waiters:   # a wait on what the telemetry says (_wait_for)
-                    for fut in self._telemetry_waiters:
-                        if not fut.done():
-                            fut.set_result(None)
+                take(rx_s, fields)
 
     def _on_heartbeat(self, rx_s: float, f: dict) -> None:
         mode = decode_heartbeat(f.get("autopilot", 0), f.get("base_mode", 0), f.get("custom_mode", 0))
