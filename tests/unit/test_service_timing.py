@@ -5,6 +5,7 @@ import asyncio
 import errno
 import math
 import sys
+import time
 
 import pytest
 
@@ -65,6 +66,37 @@ def test_the_row_writer_thread_writes_every_queued_row_in_order_by_the_close(tmp
     # THEN every row is in flight.csv, in order, none lost
     cols = report.read_csv(log.csv.path)
     assert cols["k"].tolist() == list(range(500)) and cols["k2"].tolist() == [k * k for k in range(500)]
+
+
+def test_the_row_writer_thread_makes_each_row_as_it_comes_never_a_batch(tmp_path):
+    # GIVEN a row writer over a CSV that records how many rows each write carries, and 40 records
+    # queued at once (a batch is what a quarter second's flush made: milliseconds on the GIL)
+    from companion.service.flightlog import RowWriter
+
+    class Csv:
+        def __init__(self):
+            self.writes, self.flushes, self.rows = [], 0, []
+
+        def write_rows(self, rows, flush=True):
+            self.writes.append(len(rows))
+            self.rows += rows
+
+        def flush(self):
+            self.flushes += 1
+
+    csv = Csv()
+    writer = RowWriter(csv)
+    for k in range(40):
+        writer.put(k, lambda k: (k,))
+    # WHEN the thread has written them (waited for, not timed)
+    deadline = time.monotonic() + 30.0
+    while writer.written < 40 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    writer.close()
+    # THEN one row per write, in order, none lost
+    assert csv.rows == [(k,) for k in range(40)]
+    assert csv.writes == [1] * 40
+    assert csv.flushes >= 1
 
 
 def test_a_failing_row_writer_reports_once_and_drops_the_rest_without_raising(tmp_path):
@@ -189,3 +221,66 @@ def _term_names():
     args = cli_fly.add_parser(sub).parse_args(["--controller", "z410-fopid-splane", "--log-dir",
                                                os.devnull])
     return cli_fly.prepare(args).term_names
+
+
+def test_the_mavsdk_link_hands_each_message_to_its_handler_on_the_loop_in_order_and_none_after_the_end():
+    # GIVEN a MavsdkLink over a stand-in for MAVSDK's MavlinkDirect, whose callbacks run on a
+    # thread of its own (as MAVSDK's do), and a handler subscribed with deliver()
+    import threading
+    from types import SimpleNamespace
+
+    from companion.service.mavsdk_adapter import MavsdkLink
+
+    class Direct:
+        def __init__(self):
+            self.subs, self.unsubscribed = {}, []
+
+        def subscribe_message(self, name, cb):
+            self.subs[name] = cb
+            return name
+
+        def unsubscribe_message(self, handle):
+            self.unsubscribed.append(handle)
+
+    def msg(text, sysid=1):
+        return SimpleNamespace(system_id=sysid, component_id=1, fields_json=text)
+
+    async def go():
+        link = MavsdkLink(clock=LoopClock())
+        link._direct = direct = Direct()
+        got, threads = [], []
+        loop_thread = threading.get_ident()
+
+        def handler(rx_s, fields):
+            got.append((rx_s, fields["i"], threading.get_ident() == loop_thread))
+
+        task = asyncio.create_task(link.deliver("LOCAL_POSITION_NED", handler))
+        while "LOCAL_POSITION_NED" not in direct.subs:
+            await asyncio.sleep(0)
+        cb = direct.subs["LOCAL_POSITION_NED"]
+        # WHEN MAVSDK's thread calls back 50 times, with bad JSON and another system's message
+        def mavsdk():
+            for i in range(50):
+                cb(msg(f'{{"i": {i}}}'), None)
+            cb(msg("not json"), None)
+            cb(msg('{"i": 99}', sysid=7), None)
+        t = threading.Thread(target=mavsdk)
+        t.start()
+        while t.is_alive() or len(got) < 50:
+            await asyncio.sleep(0.001)
+        # and once the subscriber is cancelled, one more comes (queued before the unsubscribe)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        cb(msg('{"i": 100}'), None)
+        for _ in range(5):
+            await asyncio.sleep(0)
+        return got, direct.unsubscribed
+
+    got, unsubscribed = asyncio.run(go())
+    # THEN every message of the target, in order, on the loop's thread, stamped in order; the bad
+    # JSON and the other system's skipped, none after the end, and MAVSDK unsubscribed
+    assert [i for _, i, _ in got] == list(range(50))
+    assert all(on_loop for _, _, on_loop in got)
+    assert all(a <= b for (a, _, _), (b, _, _) in zip(got, got[1:]))
+    assert unsubscribed == ["LOCAL_POSITION_NED"]
