@@ -284,3 +284,51 @@ def test_the_mavsdk_link_hands_each_message_to_its_handler_on_the_loop_in_order_
     assert all(on_loop for _, _, on_loop in got)
     assert all(a <= b for (a, _, _), (b, _, _) in zip(got, got[1:]))
     assert unsubscribed == ["LOCAL_POSITION_NED"]
+
+
+@pytest.mark.parametrize("bad", [False, True])
+def test_a_link_that_delivers_to_handlers_flies_the_service_and_a_malformed_message_kills_no_stream(bad):
+    # GIVEN the fake PX4, but handing every message but HEARTBEAT straight to the service's
+    # handlers (as MavsdkLink.deliver does), and, in one case, one position message without a
+    # field the handler needs in the middle of the tracking (a malformed message)
+    class DeliveringLink(FakeLink):
+        def __init__(self):
+            super().__init__()
+            self.handlers = {}
+            self.n_position = 0
+
+        def publish(self, name, fields):
+            handler = self.handlers.get(name)
+            if handler is None:
+                return super().publish(name, fields)
+            if name == "LOCAL_POSITION_NED":
+                self.n_position += 1
+                if bad and self.n_position == 100:
+                    fields = {"x": "not a number"}
+            asyncio.get_running_loop().call_soon(handler, asyncio.get_running_loop().time(),
+                                                 dict(fields))
+
+        async def deliver(self, name, handler):
+            assert name != "HEARTBEAT"
+            self.handlers[name] = handler
+            try:
+                await asyncio.get_running_loop().create_future()
+            finally:
+                del self.handlers[name]
+
+    link = DeliveringLink()
+    svc, _ = make_service(settings(), link)
+    events = []
+    svc.event = lambda kind, **f: events.append((kind, f))
+
+    async def go():
+        return await fly(svc, link)
+
+    res = run_virtual(go())
+    # THEN the flight completes on the delivered telemetry (the streams were the link's
+    # deliver(), HEARTBEAT its stream()), and the malformed message is a warning, not a failsafe
+    assert res.exit_code == 0, res.reason
+    assert res.completed and not res.failsafes
+    assert link.n_position > 100 and not link.handlers
+    warned = [f for kind, f in events if kind == "warning" and "LOCAL_POSITION_NED" in f.get("what", "")]
+    assert len(warned) == (1 if bad else 0)
