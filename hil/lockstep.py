@@ -2,8 +2,9 @@
 
     python -m hil lockstep --scenario NAME|FILE --trajectory NAME [--seeds N | --seed K]
         [--rate-hz HZ] [--force-observer on|off] [--lag-compensation on|off]
-        [--velocity-blend on|off] [--config FILE] [--controller NAME] [--duration S]
-        [--latency-ms MS] [--settle-s S] [--clock-ratio R] [--speed] [--json]
+        [--velocity-blend on|off] [--inner-loop autopilot|companion] [--config FILE]
+        [--controller NAME] [--duration S] [--latency-ms MS] [--settle-s S] [--clock-ratio R]
+        [--log-csv FILE] [--truth-csv FILE] [--speed] [--json]
 
 A measuring tool for the outer loop (issue 9), not a flight: no MAVSDK, no flight sequence, no
 take-off, no real-time loop. The plant (:class:`hil.plant.Plant`, the scenario's autopilot
@@ -31,6 +32,12 @@ numbers. What is the same as ``companion fly``:
   heartbeat has not shown the vehicle armed in its offboard mode by then, the hold goes on until it
   does (at most :data:`MODE_WAIT_S`) and then ``--settle-s`` more, as the service starts the
   trajectory only once the heartbeat shows OFFBOARD.
+
+``--log-csv FILE`` writes one row per control step of the trajectory (the measured part): its
+time ``t_s`` and, named as in ``companion fly``'s flight.csv, the tracking error against the
+estimate ``e_x_m e_y_m e_z_m`` (reference minus the newest LOCAL_POSITION_NED) and the hover-thrust
+estimate ``hover_thrust_norm`` the step used. ``--truth-csv FILE`` keeps the plant's ground truth
+(every setpoint it received, its modes), as ``python -m hil --truth-csv`` does.
 
 ``--clock-ratio R`` runs the plant's clock at R plant seconds per second of the companion's (1: the
 same clock). A PX4 SITL that cannot keep up with real time is such a plant: in the px4-sih
@@ -81,6 +88,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--force-observer", choices=("on", "off"), default=None)
     p.add_argument("--lag-compensation", choices=("on", "off"), default=None)
     p.add_argument("--velocity-blend", choices=("on", "off"), default=None)
+    p.add_argument("--inner-loop", choices=("autopilot", "companion"), default=None,
+                   help="who closes the attitude loop [companion.yaml: inner_loop]")
     p.add_argument("--config", default=None, help="companion settings file [configs/companion.yaml]")
     p.add_argument("--controller", default=None, help="gain preset [companion.yaml: controller]")
     p.add_argument("--duration", type=float, default=None, help="seconds of trajectory (default: all of it)")
@@ -91,6 +100,9 @@ def _parser() -> argparse.ArgumentParser:
                         "the autopilot's estimate starts off the truth where the scenario has an estimator)")
     p.add_argument("--clock-ratio", type=float, default=1.0,
                    help="plant seconds per second of the companion's clock (default 1; a slow SITL < 1)")
+    p.add_argument("--log-csv", default=None,
+                   help="write the trajectory's rows (t_s, e_x_m e_y_m e_z_m, hover_thrust_norm) here")
+    p.add_argument("--truth-csv", default=None, help="write the plant's ground-truth CSV here")
     p.add_argument("--speed", action="store_true",
                    help="also report the CPU time and x real time of each flight (they vary run to run)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
@@ -115,7 +127,7 @@ def _flight_args(a):
     for flag, value in (("--trajectory", a.trajectory), ("--rate-hz", a.rate_hz), ("--config", a.config),
                         ("--controller", a.controller), ("--force-observer", a.force_observer),
                         ("--lag-compensation", a.lag_compensation),
-                        ("--velocity-blend", a.velocity_blend)):
+                        ("--velocity-blend", a.velocity_blend), ("--inner-loop", a.inner_loop)):
         if value is not None:
             argv += [flag, str(value)]
     fly = cli_fly.add_parser(sub)
@@ -135,10 +147,12 @@ def _attitude_error_deg(q_cmd: np.ndarray, q_meas: np.ndarray) -> np.ndarray:
 
 
 def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: float | None,
-        latency_s: float, settle_s: float = 0.0, clock_ratio: float = 1.0) -> dict:
+        latency_s: float, settle_s: float = 0.0, clock_ratio: float = 1.0,
+        log_csv: str | None = None, truth_csv: str | None = None) -> dict:
     """One lockstep flight of the prepared flight ``pr`` (``cli_fly.prepare``) on ``scenario``:
     ``settle_s`` holding the start point, then the trajectory (``duration_s`` of it, or all), the
-    plant's clock at ``clock_ratio`` plant seconds per companion second."""
+    plant's clock at ``clock_ratio`` plant seconds per companion second; the trajectory's rows
+    written to ``log_csv`` and the plant's ground truth to ``truth_csv`` (if given)."""
     from pymavlink.dialects.v20 import common as mavlink
 
     from companion.core import metrics, quaternion as quat
@@ -157,7 +171,7 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
                           force_observer=observer.build(veh.g) if observer else None,
                           velocity_blend=blend.build() if blend else None)
     control.reset()
-    plant = Plant(scenario, seed=seed)
+    plant = Plant(scenario, seed=seed, truth_csv=truth_csv)
     try:
         pt0 = traj.sample(0.0)
         place(plant, InitialState(p_ned_m=np.array(pt0.p, dtype=float)))
@@ -253,7 +267,7 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
         step = 0
         last_hb = None
         rows_t, rows_ref, rows_est, rows_true, rows_qc, rows_qm = [], [], [], [], [], []
-        rows_now = []
+        rows_now, rows_hover = [], []
         cpu0 = time.process_time()
         cpu_plant = 0.0
 
@@ -322,6 +336,7 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
             rows_now.append(np.array(plant.est_p, dtype=float))
             rows_qc.append(np.array(setp.q, dtype=float))
             rows_qm.append(snap.q.copy())
+            rows_hover.append(hover.h)
         cpu = time.process_time() - cpu0
         mode = (None if last_hb is None else
                 {"armed": bool(last_hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
@@ -332,6 +347,8 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
 
     ts, pref = np.array(rows_t), np.array(rows_ref, dtype=float)
     pest, ptrue = np.array(rows_est), np.array(rows_true)
+    if log_csv is not None:
+        _write_log(log_csv, ts, pref - pest, np.array(rows_hover))
     m_est = metrics.tracking_metrics(ts, pref, pest)
     m_true = metrics.tracking_metrics(ts, pref, ptrue)
     m_now = metrics.tracking_metrics(ts, pref, np.array(rows_now))
@@ -371,6 +388,17 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
                                    "rotation_p95": round(float(np.percentile(rot, 95)), 3)}}
 
 
+def _write_log(path: str, ts: np.ndarray, err: np.ndarray, hover: np.ndarray) -> None:
+    """The trajectory's rows: ``t_s``, the error against the estimate (reference minus estimate, as
+    flight.csv's ``e_*_m``) and the hover-thrust estimate after the step, as flight.csv has it."""
+    import csv
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", "e_x_m", "e_y_m", "e_z_m", "hover_thrust_norm"])
+        for t, e, h in zip(ts, err, hover):
+            w.writerow([repr(float(t)), *(repr(float(x)) for x in e), repr(float(h))])
+
+
 #: the figures the medians are taken of (path in the per-seed result)
 _MEDIAN_KEYS = (("estimate", "iae_total_m_s"), ("estimate", "rms_3d_m"), ("estimate", "max_dev_m"),
                 ("truth", "iae_total_m_s"), ("truth", "rms_3d_m"), ("truth", "max_dev_m"),
@@ -397,6 +425,14 @@ def _line(r: dict) -> str:
             f"RMS 3-D {e['rms_3d_m']:.3f} m, max {e['max_dev_m']:.3f} m | truth: IAE "
             f"{t['iae_total_m_s']:.3f} m s, RMS 3-D {t['rms_3d_m']:.3f} m, max {t['max_dev_m']:.3f} m | "
             f"attitude error p50 {q['p50']:.2f} deg, p95 {q['p95']:.2f} deg")
+
+
+def _per_seed(path: str | None, seed: int | None, n: int) -> str | None:
+    """``path`` for one flight; with several seeds, ``NAME.seedK.EXT`` for seed K."""
+    if path is None or n == 1:
+        return path
+    stem, dot, ext = path.rpartition(".")
+    return f"{stem}.seed{seed}.{ext}" if dot and "/" not in ext else f"{path}.seed{seed}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -429,9 +465,14 @@ def main(argv: list[str] | None = None) -> int:
     for i, seed in enumerate(seeds):
         pr = pr0 if i == 0 else cli_fly.prepare(_flight_args(a))    # fresh controller memories
         try:
-            r = fly(pr, scenario, a.scenario, seed, a.duration, a.latency_ms / 1e3, a.settle_s, a.clock_ratio)
+            r = fly(pr, scenario, a.scenario, seed, a.duration, a.latency_ms / 1e3, a.settle_s, a.clock_ratio,
+                    log_csv=_per_seed(a.log_csv, seed, len(seeds)),
+                    truth_csv=_per_seed(a.truth_csv, seed, len(seeds)))
         except ConfigError as e:
             print(str(e), file=sys.stderr)
+            return 2
+        except OSError as e:             # --log-csv / --truth-csv not writable
+            print(f"lockstep: {e}", file=sys.stderr)
             return 2
         runs.append(r)
         if not a.json:

@@ -1,6 +1,7 @@
-"""`companion fly` flown against the plant: the README's main job, SIGTERM mid-flight, a wrong
-hover thrust and a sagging battery, the companion-side attitude loop, and setpoint latency with
-slow MAVSDK requests pending. Real MAVSDK 4, loopback UDP on free ports, real time."""
+"""`companion fly` flown against the plant: the README's main job, SIGTERM mid-flight, and setpoint
+latency with slow MAVSDK requests pending. Real MAVSDK 4, loopback UDP on free ports, real time.
+(A wrong hover thrust, a sagging battery and the companion-side attitude loop are tracking
+outcomes: tests/hil/test_lockstep_tracking.py flies them on the plant's clock.)"""
 import json
 import os
 import signal
@@ -12,12 +13,10 @@ import numpy as np
 import pytest
 
 from companion import report
-from companion.config import load_vehicle
 from companion.service import cli_fly
 from tests.grid import assert_tracking_rows_cover_the_grid
 from tests.hil.test_fly_support import (REPO, events, fly_args, fly_in_process, last_json,
-                                        only_flight_dir, run_cli, settings_file, truth_modes,
-                                        truth_setpoints)
+                                        only_flight_dir, run_cli, settings_file, truth_modes)
 
 pytestmark = pytest.mark.hil
 
@@ -157,71 +156,6 @@ def test_sigterm_while_the_bundled_plant_starts_exits_zero_with_a_summary_and_no
     meta = json.loads((flight / "meta.json").read_text())
     if "plant_pid" in meta:
         assert not _plant_pids_alive(meta["plant_pid"])
-
-
-def _steady_z_error(flight, last_s=5.0):
-    cols = report.read_csv(flight / "flight.csv")
-    trk = cols["phase"] == 4
-    t = cols["t_s"][trk]
-    e_z = cols["e_z_m"][trk]
-    sel = t > t.max() - last_s
-    return float(np.mean(e_z[sel])), float(cols["hover_thrust_norm"][trk][-1])
-
-
-@pytest.mark.timeout(120)
-def test_a_wrong_mpc_thr_hover_is_corrected_online_and_leaves_no_steady_altitude_error(
-        plant_factory, tmp_path):
-    # GIVEN an autopilot that reports MPC_THR_HOVER 0.5 for a vehicle that hovers at about 0.38
-    true_hover = load_vehicle("z410").hover_thrust_norm
-    plant = plant_factory(overrides={"params": {"MPC_THR_HOVER": 0.5}})
-    s = settings_file(tmp_path)
-    pr = cli_fly.prepare(fly_args(s, connect=plant.address, trajectory="hover", duration=15.0))
-    # WHEN it hovers for 15 s
-    result, flight, svc = fly_in_process(pr)
-    plant.stop()
-    # THEN the hover estimate came to the truth and the altitude error is gone
-    assert result.exit_code == 0, result.reason
-    mean_ez, hover = _steady_z_error(flight)
-    assert hover == pytest.approx(true_hover, abs=0.03)
-    assert abs(mean_ez) < 0.05
-
-
-@pytest.mark.timeout(120)
-def test_a_sagging_battery_leaves_no_steady_altitude_error(plant_factory, tmp_path):
-    # GIVEN a battery whose thrust falls 10 % per minute from the start
-    plant = plant_factory(overrides={"battery": {"sag": {"enabled": True, "start_s": 0.0,
-                                                         "thrust_loss_per_min": 0.10,
-                                                         "max_loss": 0.25}}})
-    s = settings_file(tmp_path)
-    pr = cli_fly.prepare(fly_args(s, connect=plant.address, trajectory="hover", duration=15.0))
-    # WHEN it hovers
-    result, flight, svc = fly_in_process(pr)
-    plant.stop()
-    # THEN the estimate rose above the nominal hover thrust and the altitude held
-    assert result.exit_code == 0, result.reason
-    mean_ez, hover = _steady_z_error(flight)
-    assert hover > load_vehicle("z410").hover_thrust_norm + 0.005
-    assert abs(mean_ez) < 0.05
-
-
-@pytest.mark.timeout(120)
-def test_inner_loop_companion_streams_body_rates_and_thrust_and_still_tracks(plant_factory, tmp_path):
-    # GIVEN the paper's quaternion attitude loop run on the companion
-    plant = plant_factory()
-    s = settings_file(tmp_path)
-    pr = cli_fly.prepare(fly_args(s, connect=plant.address, trajectory="spiral", duration=8.0,
-                                  inner_loop="companion"))
-    # WHEN it flies part of the spiral
-    result, flight, svc = fly_in_process(pr)
-    plant.stop()
-    # THEN the vehicle got rate setpoints (type_mask 128) and followed the reference
-    assert result.exit_code == 0, result.reason
-    masks = {int(f["type_mask"]) for _, f in truth_setpoints(plant.truth_csv)}
-    assert masks == {128}
-    cols = report.read_csv(flight / "flight.csv")
-    trk = cols["phase"] == 4
-    err = np.sqrt(cols["e_x_m"][trk] ** 2 + cols["e_y_m"][trk] ** 2 + cols["e_z_m"][trk] ** 2)
-    assert float(np.max(err)) < 1.5
 
 
 @pytest.mark.timeout(120)

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hil.lockstep import main
@@ -88,6 +89,9 @@ def test_seeds_give_one_run_each_and_their_medians(capsys):
     ["--latency-ms", "nan"],
     ["--settle-s", "-1"],
     ["--rate-hz", "5"],
+    ["--inner-loop", "both"],
+    ["--log-csv", "/no/such/dir/rows.csv"],
+    ["--truth-csv", "/no/such/dir/truth.csv"],
     ["--no-such-option"],
 ])
 def test_bad_input_exits_2_with_one_line(capsys, argv):
@@ -124,3 +128,35 @@ def test_on_a_lossy_link_the_commands_are_sent_again_until_the_vehicle_flies_off
     assert one["command_retries"] >= 1
     # the metrics of the trajectory are there and against the estimate at the step's instant too
     assert 0.0 < one["estimate_now"]["iae_total_m_s"] and one["estimate_now"]["max_dev_m"] < 1.5
+
+
+def test_the_rows_and_the_truth_files_hold_the_flight_the_json_reports(capsys, tmp_path):
+    rows, truth = tmp_path / "rows.csv", tmp_path / "truth.csv"
+    r = run(capsys, "--scenario", "default", "--trajectory", "spiral", "--duration", "3", "--seed", "1",
+            "--log-csv", str(rows), "--truth-csv", str(truth))
+    one = r["runs"][0]
+    from companion import report
+    cols = report.read_csv(rows)
+    assert list(cols) == ["t_s", "e_x_m", "e_y_m", "e_z_m", "hover_thrust_norm"]
+    # a row per control step of the trajectory (settling not among them), at the control rate
+    assert len(cols["t_s"]) == round(3.0 * r["rate_hz"]) + 1 and cols["t_s"][0] == 0.0
+    assert cols["t_s"][-1] == pytest.approx(r["duration_s"])
+    # the errors are those the metrics were taken of (reference minus estimate)
+    err = np.sqrt(cols["e_x_m"] ** 2 + cols["e_y_m"] ** 2 + cols["e_z_m"] ** 2)
+    assert float(np.max(err)) == pytest.approx(one["estimate"]["max_dev_m"], abs=1e-4)
+    assert cols["hover_thrust_norm"][-1] == pytest.approx(one["hover_thrust_end"], abs=1e-4)
+    # the truth: every setpoint the plant took, the attitude kind (the autopilot's inner loop)
+    from tests.hil.test_fly_support import truth_setpoints
+    sps = truth_setpoints(truth)
+    assert len(sps) >= len(cols["t_s"]) and {int(f["type_mask"]) for _, f in sps} == {7}
+    # the companion's attitude loop: body rates
+    run(capsys, "--scenario", "default", "--trajectory", "hover", "--duration", "1", "--seed", "1",
+        "--inner-loop", "companion", "--truth-csv", str(truth))
+    assert {int(f["type_mask"]) for _, f in truth_setpoints(truth)} == {128}
+
+
+def test_with_seeds_each_flight_gets_its_own_rows_file(capsys, tmp_path):
+    rows = tmp_path / "rows.csv"
+    run(capsys, "--scenario", "default", "--trajectory", "hover", "--duration", "1", "--seeds", "2",
+        "--log-csv", str(rows))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rows.seed0.csv", "rows.seed1.csv"]
