@@ -5,7 +5,8 @@ process at 1 kHz plus MAVSDK's threads) run one at a time, all in one xdist grou
 (``--dist loadgroup``): two flights at once on a 2-core machine starve each other's plant and
 MAVSDK and trip the service's stale-telemetry failsafe (0.2 s), as a loaded machine does. Every
 other test is spread over both workers beside them. A flight test that fails after the machine
-stood its plant or MAVSDK still is flown once more (tests/hil/stall.py says how that is told).
+stood its plant or MAVSDK still is flown again, up to three times while every failed flight
+stalled (tests/hil/stall.py says how that is told).
 """
 import pytest
 
@@ -17,7 +18,9 @@ def pytest_collection_modifyitems(config, items):
             if not item.nodeid.startswith("tests/hil/test_fly_faults.py"):   # (it has its own rule)
                 from tests.hil.stall import again_after_a_stall
                 item.obj = again_after_a_stall(item.obj)
-                # room for the second flight
+                # room for the retries (tests/hil/stall.py: only after a stalled failed flight)
+                from tests.hil.stall import RETRIES
                 mark = item.get_closest_marker("timeout")
                 limit = mark.args[0] if mark is not None and mark.args else config.getini("timeout")
-                item.add_marker(pytest.mark.timeout(2 * float(limit or 300)), append=False)
+                item.add_marker(pytest.mark.timeout((1 + RETRIES) * float(limit or 300)),
+                                append=False)

@@ -11,10 +11,12 @@ carries the plant's ``time_boot_ms``, and the flight's tlog stamps its arrival. 
 consecutive samples of a stream, a wait on the wall clock that the plant's stamps do not show
 (the plant's clock stood, or its messages queued unread) is the machine; telemetry lost or
 silenced on the link leaves a hole in the stamps as long as the wait (the plant ran on), and a
-latency shifts both alike. A failed test whose flight logs show such a wait over ``STALL_S`` is
-run once more, in a fresh directory, with a warning naming the stall; a second failure stands.
-A test that fails without a stall fails at once: this never hides a failure the machine did
-not cause.
+latency shifts both alike. A failed test whose flight logs show such a wait over ``STALL_S``
+anywhere in the flight is run again, in a fresh directory, with a warning naming the stall; up
+to ``RETRIES`` times as long as every failed flight was stalled (on a loaded machine one retry was
+stalled again). The first failed flight without a stall stands, and so does the last retry's
+failure: a test that fails without a stall fails at once, so this never hides a failure the
+machine did not cause.
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ import warnings
 from pathlib import Path
 
 STALL_S = 0.1          # the plant's own re-base threshold (hil/runner.py max_lag_s)
+RETRIES = 3            # flights after the first, each only after a failed flight that stalled
 _STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")
 
 
@@ -48,23 +51,25 @@ def longest_stall_s(root: Path) -> tuple[float, str]:
 
 
 def again_after_a_stall(test):
-    """Wrap a flight test (it takes ``tmp_path``): fly it once more if it failed (an exception,
-    not a skip) and its flights show a stall over STALL_S."""
+    """Wrap a flight test (it takes ``tmp_path``): fly it again (at most RETRIES times) while it
+    failed (an exception, not a skip) and the failed flight shows a stall over STALL_S."""
     @functools.wraps(test)
     def run(*args, **kwargs):
         tmp_path = kwargs.get("tmp_path")
-        try:
+        if tmp_path is None:
             return test(*args, **kwargs)
-        except Exception:             # an assertion, or a step of the check that found nothing
-            if tmp_path is None:
-                raise
-            stall, where = longest_stall_s(tmp_path)
-            if stall <= STALL_S:
-                raise
-            note = (f"{test.__name__}: the machine stalled the flight for {stall:.2f} s ({where}); "
-                    "flying it once more")
-            print(note, file=sys.stderr)
-            warnings.warn(note, stacklevel=1)
-            again = Path(tempfile.mkdtemp(prefix="again", dir=tmp_path))
-            return test(*args, **dict(kwargs, tmp_path=again))
+        where_now = tmp_path
+        for attempt in range(1 + RETRIES):
+            try:
+                return test(*args, **dict(kwargs, tmp_path=where_now))
+            except Exception:         # an assertion, or a step of the check that found nothing
+                # this flight's logs only (the first flight's directory holds no retry yet)
+                stall, where = longest_stall_s(where_now)
+                if stall <= STALL_S or attempt == RETRIES:
+                    raise
+                note = (f"{test.__name__}: the machine stalled the flight for {stall:.2f} s "
+                        f"({where}); flying it again ({attempt + 2} of {1 + RETRIES})")
+                print(note, file=sys.stderr)
+                warnings.warn(note, stacklevel=1)
+                where_now = Path(tempfile.mkdtemp(prefix=f"again{attempt + 1}-", dir=tmp_path))
     return run

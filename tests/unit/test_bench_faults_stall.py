@@ -117,3 +117,46 @@ def test_a_flight_test_is_flown_again_only_after_a_stall(tmp_path):
 
     with pytest.warns(UserWarning), pytest.raises(AssertionError, match="still wrong"):
         again_after_a_stall(always_fails)(tmp_path=stalled)
+
+
+def test_a_flight_test_stalled_again_is_flown_again_up_to_the_retries_and_then_fails(tmp_path):
+    from tests.hil.stall import RETRIES, again_after_a_stall
+    calls = []
+
+    def stalled_flight(tmp_path):
+        # every flight's log shows the plant standing still 0.5 s; the check fails each time
+        calls.append(tmp_path)
+        (tmp_path / "flights" / "f").mkdir(parents=True)
+        _log(tmp_path / "flights" / "f", _steady(10.0, 12.0) + _steady(12.0, 13.0, offset=0.5), 12.3)
+        assert len(calls) > passes_after, "failed"
+
+    # GIVEN a test that fails on its first two flights, each of them stalled: it passes on the third
+    passes_after = 2
+    with pytest.warns(UserWarning, match=r"stalled the flight for 0.50 s") as seen:
+        again_after_a_stall(stalled_flight)(tmp_path=tmp_path / "a")
+    assert len(calls) == 3 and len(set(calls)) == 3
+    assert [str(w.message).split("(")[-1] for w in seen] == [f"{k} of {1 + RETRIES})" for k in (2, 3)]
+    # GIVEN a test whose every flight stalls and fails: flown 1 + RETRIES times, the last failure stands
+    calls.clear()
+    passes_after = 99
+    with pytest.warns(UserWarning), pytest.raises(AssertionError, match="failed"):
+        again_after_a_stall(stalled_flight)(tmp_path=tmp_path / "b")
+    assert RETRIES >= 2 and len(calls) == 1 + RETRIES
+
+
+def test_a_retry_that_fails_without_a_stall_stands(tmp_path):
+    from tests.hil.stall import again_after_a_stall
+    calls = []
+
+    def flight(tmp_path):
+        # the first flight stalled; the second did not, and failed: no third flight
+        calls.append(tmp_path)
+        if len(calls) == 1:
+            (tmp_path / "flights" / "f").mkdir(parents=True)
+            _log(tmp_path / "flights" / "f", _steady(10.0, 12.0) + _steady(12.0, 13.0, offset=0.5), 12.3)
+        raise AssertionError(f"wrong {len(calls)}")
+
+    (tmp_path / "a").mkdir()
+    with pytest.warns(UserWarning), pytest.raises(AssertionError, match="wrong 2"):
+        again_after_a_stall(flight)(tmp_path=tmp_path / "a")
+    assert len(calls) == 2
