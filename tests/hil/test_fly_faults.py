@@ -11,6 +11,7 @@ import pytest
 from companion import report
 from companion import bench_faults
 from tests.grid import assert_tracking_rows_cover_the_grid, grid_index
+from tests.hil.stall import RETRIES
 from tests.hil.test_fly_support import finite, truth_setpoints
 
 pytestmark = pytest.mark.hil
@@ -28,10 +29,12 @@ def _plant_took_over(row) -> bool:
 
 
 def _fly(case, tmp_path):
-    """Fly the case; once more, in a fresh directory, if the machine stalled before the case's
+    """Fly the case; again, in a fresh directory, while the machine stalled before the case's
     fault had its turn (bench_faults.stalled_before_the_fault: read from the plant's own clock
-    stamps, not guessed): that flight did not test the case. Returns the row and its directory."""
-    for attempt in range(2):
+    stamps, not guessed): that flight did not test the case. At most 1 + RETRIES flights (the
+    flight tests' rule, tests/hil/stall.py: on a loaded machine one retry was stalled again).
+    Returns the row and its directory."""
+    for attempt in range(1 + RETRIES):
         work = tmp_path / f"attempt{attempt}"
         row = bench_faults.fly_case(case, work)
         if not row["stalled"]:
@@ -59,7 +62,8 @@ def test_the_spiral_through_a_fault_ends_in_its_expected_outcome(case, tmp_path)
         # case's fault did not get its turn
         assert row["exit_code"] in (bench_faults.EXIT_FAILSAFE, bench_faults.EXIT_PILOT), row
         assert bench_faults.problems(case, row) == []
-        pytest.skip(f"{case.name}: the machine stalled before the fault, twice: {row['failsafes']} in "
+        pytest.skip(f"{case.name}: the machine stalled before the fault, {1 + RETRIES} times: "
+                    f"{row['failsafes']} in "
                     f"{row['failsafe_phase']} ({row['stale_sample']})")
     if case.or_heartbeat_lost and row["failsafe"] == "heartbeat_lost":
         # three 1 Hz heartbeats lost in a row: setpoints stopped, exit 5; once in OFFBOARD, the
