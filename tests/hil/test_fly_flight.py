@@ -14,7 +14,7 @@ import pytest
 
 from companion import report
 from companion.service import cli_fly
-from tests.grid import assert_tracking_rows_cover_the_grid
+from tests.grid import assert_tracking_rows_cover_the_grid, grid_index
 from tests.hil.test_fly_support import (REPO, events, fly_args, fly_in_process, last_json,
                                         only_flight_dir, run_cli, settings_file, truth_modes)
 
@@ -158,6 +158,24 @@ def test_sigterm_while_the_bundled_plant_starts_exits_zero_with_a_summary_and_no
         assert not _plant_pids_alive(meta["plant_pid"])
 
 
+def _runqueue_wait_s() -> float:
+    """This thread's time spent runnable but waiting for a CPU, s (Linux schedstat; 0 elsewhere)."""
+    try:
+        with open("/proc/thread-self/schedstat") as f:
+            return int(f.read().split()[1]) / 1e9
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
+def _machine_wait_s(waits, k_before: int, k_after: int) -> float:
+    """The run-queue wait of the loop's thread between grid steps ``k_before`` and ``k_after``
+    (from the last sample taken after step ``k_before`` or earlier to the first one after step
+    ``k_after``), from ``waits`` [(last step run, wait so far)]."""
+    before = [w for k, w in waits if k <= k_before]
+    after = [w for k, w in waits if k >= k_after]
+    return (after[0] - before[-1]) if before and after else 0.0
+
+
 @pytest.mark.timeout(120)
 def test_setpoints_go_out_at_once_while_slow_mavsdk_requests_are_pending(plant_factory, tmp_path):
     # GIVEN a flight during which blocking requests (parameter reads of a name no autopilot has,
@@ -166,9 +184,17 @@ def test_setpoints_go_out_at_once_while_slow_mavsdk_requests_are_pending(plant_f
     s = settings_file(tmp_path)
     pr = cli_fly.prepare(fly_args(s, connect=plant.address, trajectory="hover", duration=8.0))
     seen = {}
+    waits = []          # (the last grid step run, this thread's run-queue wait so far, s)
+
+    async def sample(svc):
+        import asyncio
+        while True:
+            waits.append((svc._grid_k, _runqueue_wait_s()))
+            await asyncio.sleep(0.005)
 
     async def load(svc, link):
         import asyncio
+        sampler = asyncio.create_task(sample(svc))
         while svc.phase.name != "TRACKING":
             await asyncio.sleep(0.05)
         seen["k0"] = svc.stats.sends
@@ -177,6 +203,7 @@ def test_setpoints_go_out_at_once_while_slow_mavsdk_requests_are_pending(plant_f
         seen["pending"] = busy.workers + busy.pending - busy.done
         # the same send through that executor, as mavsdk.asyncio does it, for contrast
         seen["wrapper_s"] = await link.send_attitude_target_via(busy, svc._level_setpoint().fields(0))
+        await sampler               # until the flight ends (cancelled with this hook)
 
     # WHEN it flies
     result, flight, svc = fly_in_process(pr, hook=load)
@@ -194,6 +221,11 @@ def test_setpoints_go_out_at_once_while_slow_mavsdk_requests_are_pending(plant_f
     lat = lat[np.isfinite(lat)]
     assert float(np.median(lat)) < 0.005            # generous: a shared 2-core machine
     assert seen["wrapper_s"] > 10 * float(np.median(lat))
-    # and the loop kept its rate (no gap of more than a few steps)
+    # and the loop kept its rate (no gap of more than a few steps), but for the time the machine
+    # kept the loop's thread from a CPU (runnable, not running: the kernel's count, not a guess;
+    # a loop held by the pending requests, blocked or waiting for the GIL, is not runnable then)
     t_loop = cols["t_loop_s"][trk]
-    assert float(np.max(np.diff(t_loop))) < 0.1
+    k = grid_index(t_loop, pr.cfg.step_s)
+    for i in np.flatnonzero(np.diff(t_loop) >= 0.1):
+        gap_s = float(t_loop[i + 1] - t_loop[i])
+        assert gap_s - _machine_wait_s(waits, int(k[i]), int(k[i + 1])) < 0.1, (gap_s, t_loop[i])
