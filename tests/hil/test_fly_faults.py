@@ -11,7 +11,7 @@ import pytest
 from companion import report
 from companion import bench_faults
 from tests.grid import assert_tracking_rows_cover_the_grid, grid_index
-from tests.hil.stall import RETRIES
+from tests.hil.stall import RETRIES, STALL_S, longest_stall_s
 from tests.hil.test_fly_support import finite, truth_setpoints
 
 pytestmark = pytest.mark.hil
@@ -31,14 +31,20 @@ def _plant_took_over(row) -> bool:
 def _fly(case, tmp_path):
     """Fly the case; again, in a fresh directory, while the machine stalled before the case's
     fault had its turn (bench_faults.stalled_before_the_fault: read from the plant's own clock
-    stamps, not guessed): that flight did not test the case. At most 1 + RETRIES flights (the
-    flight tests' rule, tests/hil/stall.py: on a loaded machine one retry was stalled again).
-    Returns the row and its directory."""
+    stamps, not guessed): that flight did not test the case; and, as the flight tests' rule
+    (tests/hil/stall.py), while the flight missed its expected outcome (the bench's own verdict)
+    after its logs showed the machine standing it still (a spiral tracked late: seen, 1.18 m
+    against the 1 m bound at load 30). At most 1 + RETRIES flights; the last one's row stands,
+    and a flight that missed its outcome without a stall stands at once. Returns the row and
+    its directory."""
     for attempt in range(1 + RETRIES):
         work = tmp_path / f"attempt{attempt}"
         row = bench_faults.fly_case(case, work)
-        if not row["stalled"]:
-            break
+        if row["stalled"]:
+            continue
+        if bench_faults.problems(case, row) and longest_stall_s(work)[0] > STALL_S:
+            continue
+        break
     return row, work
 
 
