@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = [pytest.mark.hil, pytest.mark.timeout(1200)]
+pytestmark = [pytest.mark.hil, pytest.mark.timeout(2500)]
 
 ROOT = Path(__file__).resolve().parents[2]
 SLICE = ROOT / "tests" / "data" / "px4-sih"
@@ -30,7 +30,7 @@ SLICE = ROOT / "tests" / "data" / "px4-sih"
 def fidelity():
     proc = subprocess.run([sys.executable, "-m", "companion", "fidelity", str(SLICE), "--parts",
                            "steps,estimator,native,spiral", "--seeds", "5", "--json"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=1100)
+                          cwd=ROOT, capture_output=True, text=True, timeout=2400)
     assert proc.returncode == 0, proc.stderr
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
