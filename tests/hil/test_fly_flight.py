@@ -1,6 +1,7 @@
-"""`companion fly` flown against the plant: the README's main job, SIGTERM mid-flight, a wrong
-hover thrust and a sagging battery, the companion-side attitude loop, and setpoint latency with
-slow MAVSDK requests pending. Real MAVSDK 4, loopback UDP on free ports, real time."""
+"""`companion fly` flown against the plant: the README's main job, SIGTERM mid-flight, and setpoint
+latency with slow MAVSDK requests pending. Real MAVSDK 4, loopback UDP on free ports, real time.
+(A wrong hover thrust, a sagging battery and the companion-side attitude loop are tracking
+outcomes: tests/hil/test_lockstep_tracking.py flies them on the plant's clock.)"""
 import json
 import os
 import signal
@@ -12,12 +13,10 @@ import numpy as np
 import pytest
 
 from companion import report
-from companion.config import load_vehicle
 from companion.service import cli_fly
-from tests.grid import assert_tracking_rows_cover_the_grid
+from tests.grid import assert_tracking_rows_cover_the_grid, grid_index
 from tests.hil.test_fly_support import (REPO, events, fly_args, fly_in_process, last_json,
-                                        only_flight_dir, run_cli, settings_file, truth_modes,
-                                        truth_setpoints)
+                                        only_flight_dir, run_cli, settings_file, truth_modes)
 
 pytestmark = pytest.mark.hil
 
@@ -159,69 +158,22 @@ def test_sigterm_while_the_bundled_plant_starts_exits_zero_with_a_summary_and_no
         assert not _plant_pids_alive(meta["plant_pid"])
 
 
-def _steady_z_error(flight, last_s=5.0):
-    cols = report.read_csv(flight / "flight.csv")
-    trk = cols["phase"] == 4
-    t = cols["t_s"][trk]
-    e_z = cols["e_z_m"][trk]
-    sel = t > t.max() - last_s
-    return float(np.mean(e_z[sel])), float(cols["hover_thrust_norm"][trk][-1])
+def _runqueue_wait_s() -> float:
+    """This thread's time spent runnable but waiting for a CPU, s (Linux schedstat; 0 elsewhere)."""
+    try:
+        with open("/proc/thread-self/schedstat") as f:
+            return int(f.read().split()[1]) / 1e9
+    except (OSError, IndexError, ValueError):
+        return 0.0
 
 
-@pytest.mark.timeout(120)
-def test_a_wrong_mpc_thr_hover_is_corrected_online_and_leaves_no_steady_altitude_error(
-        plant_factory, tmp_path):
-    # GIVEN an autopilot that reports MPC_THR_HOVER 0.5 for a vehicle that hovers at about 0.38
-    true_hover = load_vehicle("z410").hover_thrust_norm
-    plant = plant_factory(overrides={"params": {"MPC_THR_HOVER": 0.5}})
-    s = settings_file(tmp_path)
-    pr = cli_fly.prepare(fly_args(s, connect=plant.address, trajectory="hover", duration=15.0))
-    # WHEN it hovers for 15 s
-    result, flight, svc = fly_in_process(pr)
-    plant.stop()
-    # THEN the hover estimate came to the truth and the altitude error is gone
-    assert result.exit_code == 0, result.reason
-    mean_ez, hover = _steady_z_error(flight)
-    assert hover == pytest.approx(true_hover, abs=0.03)
-    assert abs(mean_ez) < 0.05
-
-
-@pytest.mark.timeout(120)
-def test_a_sagging_battery_leaves_no_steady_altitude_error(plant_factory, tmp_path):
-    # GIVEN a battery whose thrust falls 10 % per minute from the start
-    plant = plant_factory(overrides={"battery": {"sag": {"enabled": True, "start_s": 0.0,
-                                                         "thrust_loss_per_min": 0.10,
-                                                         "max_loss": 0.25}}})
-    s = settings_file(tmp_path)
-    pr = cli_fly.prepare(fly_args(s, connect=plant.address, trajectory="hover", duration=15.0))
-    # WHEN it hovers
-    result, flight, svc = fly_in_process(pr)
-    plant.stop()
-    # THEN the estimate rose above the nominal hover thrust and the altitude held
-    assert result.exit_code == 0, result.reason
-    mean_ez, hover = _steady_z_error(flight)
-    assert hover > load_vehicle("z410").hover_thrust_norm + 0.005
-    assert abs(mean_ez) < 0.05
-
-
-@pytest.mark.timeout(120)
-def test_inner_loop_companion_streams_body_rates_and_thrust_and_still_tracks(plant_factory, tmp_path):
-    # GIVEN the paper's quaternion attitude loop run on the companion
-    plant = plant_factory()
-    s = settings_file(tmp_path)
-    pr = cli_fly.prepare(fly_args(s, connect=plant.address, trajectory="spiral", duration=8.0,
-                                  inner_loop="companion"))
-    # WHEN it flies part of the spiral
-    result, flight, svc = fly_in_process(pr)
-    plant.stop()
-    # THEN the vehicle got rate setpoints (type_mask 128) and followed the reference
-    assert result.exit_code == 0, result.reason
-    masks = {int(f["type_mask"]) for _, f in truth_setpoints(plant.truth_csv)}
-    assert masks == {128}
-    cols = report.read_csv(flight / "flight.csv")
-    trk = cols["phase"] == 4
-    err = np.sqrt(cols["e_x_m"][trk] ** 2 + cols["e_y_m"][trk] ** 2 + cols["e_z_m"][trk] ** 2)
-    assert float(np.max(err)) < 1.5
+def _machine_wait_s(waits, k_before: int, k_after: int) -> float:
+    """The run-queue wait of the loop's thread between grid steps ``k_before`` and ``k_after``
+    (from the last sample taken after step ``k_before`` or earlier to the first one after step
+    ``k_after``), from ``waits`` [(last step run, wait so far)]."""
+    before = [w for k, w in waits if k <= k_before]
+    after = [w for k, w in waits if k >= k_after]
+    return (after[0] - before[-1]) if before and after else 0.0
 
 
 @pytest.mark.timeout(120)
@@ -232,9 +184,17 @@ def test_setpoints_go_out_at_once_while_slow_mavsdk_requests_are_pending(plant_f
     s = settings_file(tmp_path)
     pr = cli_fly.prepare(fly_args(s, connect=plant.address, trajectory="hover", duration=8.0))
     seen = {}
+    waits = []          # (the last grid step run, this thread's run-queue wait so far, s)
+
+    async def sample(svc):
+        import asyncio
+        while True:
+            waits.append((svc._grid_k, _runqueue_wait_s()))
+            await asyncio.sleep(0.005)
 
     async def load(svc, link):
         import asyncio
+        sampler = asyncio.create_task(sample(svc))
         while svc.phase.name != "TRACKING":
             await asyncio.sleep(0.05)
         seen["k0"] = svc.stats.sends
@@ -243,6 +203,7 @@ def test_setpoints_go_out_at_once_while_slow_mavsdk_requests_are_pending(plant_f
         seen["pending"] = busy.workers + busy.pending - busy.done
         # the same send through that executor, as mavsdk.asyncio does it, for contrast
         seen["wrapper_s"] = await link.send_attitude_target_via(busy, svc._level_setpoint().fields(0))
+        await sampler               # until the flight ends (cancelled with this hook)
 
     # WHEN it flies
     result, flight, svc = fly_in_process(pr, hook=load)
@@ -260,6 +221,11 @@ def test_setpoints_go_out_at_once_while_slow_mavsdk_requests_are_pending(plant_f
     lat = lat[np.isfinite(lat)]
     assert float(np.median(lat)) < 0.005            # generous: a shared 2-core machine
     assert seen["wrapper_s"] > 10 * float(np.median(lat))
-    # and the loop kept its rate (no gap of more than a few steps)
+    # and the loop kept its rate (no gap of more than a few steps), but for the time the machine
+    # kept the loop's thread from a CPU (runnable, not running: the kernel's count, not a guess;
+    # a loop held by the pending requests, blocked or waiting for the GIL, is not runnable then)
     t_loop = cols["t_loop_s"][trk]
-    assert float(np.max(np.diff(t_loop))) < 0.1
+    k = grid_index(t_loop, pr.cfg.step_s)
+    for i in np.flatnonzero(np.diff(t_loop) >= 0.1):
+        gap_s = float(t_loop[i + 1] - t_loop[i])
+        assert gap_s - _machine_wait_s(waits, int(k[i]), int(k[i + 1])) < 0.1, (gap_s, t_loop[i])
