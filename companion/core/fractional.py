@@ -148,6 +148,9 @@ class GrunwaldLetnikov:
         self._pos = 0
         self._out = np.zeros(self.channels)                # output buffer of _push
         self._flat = self._buf.reshape(-1)                 # a view (reset/prime write in place)
+        # scalar stores through a memoryview of the same memory: a third of numpy's item
+        # assignment, the same doubles stored
+        self._store = memoryview(self._flat)
         # the window of the last memory samples after a write at p, made once (no view per step)
         self._windows = [self._buf[p + 1:p + 1 + self.memory] for p in range(self.memory)]
 
@@ -170,7 +173,7 @@ class GrunwaldLetnikov:
         at it as ``channels`` floats. :meth:`update` is this on arrays."""
         p = self._pos
         m = self.memory
-        f = self._flat          # scalar stores into a flat view: no array made from the list
+        f = self._store         # scalar stores into the buffer: no array made from the list
         k = self.channels * p
         j = k + self.channels * m
         for v in x:
@@ -178,9 +181,11 @@ class GrunwaldLetnikov:
             f[j] = v
             k += 1
             j += 1
-        np.dot(self._w_rev, self._windows[p], out=self._out)
+        # eq. 14's sum: the method form of np.dot (the same product, without the dispatch)
+        out = self._out
+        self._w_rev.dot(self._windows[p], out=out)
         self._pos = p + 1 if p + 1 < m else 0
-        return self._out.tolist()
+        return out.tolist()
 
 
 class Identity:
