@@ -216,6 +216,29 @@ def _floats3(name: str, x) -> tuple[float, float, float]:
     return c0, c1, c2
 
 
+_SEQUENCES = (tuple, list)
+_NAMES15 = ("p_ref", "v_ref", "a_ref", "p", "v")
+
+
+def _floats15(p_ref, v_ref, a_ref, p, v) -> tuple:
+    """:func:`_floats3` of the five 3-vectors of an update, as 15 floats. On the flight's path
+    they are tuples or lists of floats: checked at once (3 each, and a finite float sum: no
+    non-number, nan or inf); anything else, or a sum that overflows, goes component by component
+    through :func:`_floats3` (which converts, and names what is wrong)."""
+    if (type(p_ref) in _SEQUENCES and type(v_ref) in _SEQUENCES and type(a_ref) in _SEQUENCES
+            and type(p) in _SEQUENCES and type(v) in _SEQUENCES):
+        vals = (*p_ref, *v_ref, *a_ref, *p, *v)
+        if len(vals) == 15 and len(p_ref) == len(v_ref) == len(a_ref) == len(p) == 3:
+            try:
+                s = sum(vals)
+            except TypeError:
+                s = None
+            if type(s) is float and math.isfinite(s):
+                return vals
+    return tuple(c for name, x in zip(_NAMES15, (p_ref, v_ref, a_ref, p, v))
+                 for c in _floats3(name, x))
+
+
 def _floats4(name: str, x) -> tuple[float, float, float, float]:
     vals = x.tolist() if type(x) is np.ndarray else x
     try:
@@ -288,24 +311,24 @@ class PositionLoop:
         """One outer-loop step. ``accel_offset`` (m/s^2, NED, optional) is added to the controller
         output before the limits: the simulator injects the paper's control-input noise there.
         ``q``: the current attitude (needed with ``thrust_projection="current"``, else unused)."""
-        rx, ry, rz = _floats3("p_ref", p_ref)
-        vx, vy, vz = _floats3("v_ref", v_ref)
-        fx, fy, fz = _floats3("a_ref", a_ref)
-        px, py, pz = _floats3("p", p)
-        wx, wy, wz = _floats3("v", v)
+        (rx, ry, rz, vx, vy, vz, fx, fy, fz, px, py, pz,
+         wx, wy, wz) = _floats15(p_ref, v_ref, a_ref, p, v)
         if not math.isfinite(yaw_ref):
             raise NonFiniteError("yaw_ref", yaw_ref)
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"dt_s must be positive and finite, got {dt_s!r}")
 
-        update3 = self._fast_update()
+        d = self.__dict__
+        if "_update3" not in d:
+            self._cache_controller()
+        update3 = d["_update3"]
         if update3 is not None:
             ux, uy, uz = update3(rx - px, ry - py, rz - pz, vx - wx, vy - wy, vz - wz, dt_s)
         else:
             u = self.controller.update(np.array([rx - px, ry - py, rz - pz]),
                                        np.array([vx - wx, vy - wy, vz - wz]), dt_s)
             ux, uy, uz = np.asarray(u, dtype=float).tolist()
-        (lx, ly, lz), (hx, hy, hz) = self._limits()
+        lx, ly, lz, hx, hy, hz = d["_lim_cache"]
         control_limited = not (lx < ux < hx and ly < uy < hy and lz < uz < hz)
         if accel_offset is not None:
             ox, oy, oz = _floats3("accel_offset", accel_offset)
@@ -325,13 +348,15 @@ class PositionLoop:
         return self._command(ux, uy, uz, float(yaw_ref), (ux, uy, uz), control_limited, terms,
                              cos_now)
 
-    def _fast_update(self):
-        """The controller's plain-float 3-channel ``update3`` if it has one (same results), else None."""
+    def _cache_controller(self) -> None:
+        """What :meth:`update` reads of the controller each step, looked up once: its plain-float
+        3-channel ``update3`` if it has one (same results; else None) and its output limits as
+        6 floats (they are fixed)."""
+        c = self.controller
         d = self.__dict__
-        if "_update3" not in d:
-            c = self.controller
-            d["_update3"] = getattr(c, "update3", None) if getattr(c, "channels", 3) == 3 else None
-        return d["_update3"]
+        d["_update3"] = getattr(c, "update3", None) if getattr(c, "channels", 3) == 3 else None
+        lo, hi = self._limits()
+        d["_lim_cache"] = (*lo, *hi)
 
     def _terms_now(self) -> dict:
         """The controller's last terms: its ``terms_f`` (plain floats, no arrays) if it has them,
@@ -340,14 +365,10 @@ class PositionLoop:
         return dict(self.controller.terms) if terms is None else terms
 
     def _limits(self):
-        """The controller's output limits as two 3-lists of floats (cached: they are fixed)."""
-        lim = self.__dict__.get("_lim_cache")
-        if lim is None:
-            lo, hi = self.controller.output_limits
-            lim = (np.broadcast_to(np.asarray(lo, dtype=float), (3,)).tolist(),
-                   np.broadcast_to(np.asarray(hi, dtype=float), (3,)).tolist())
-            self._lim_cache = lim
-        return lim
+        """The controller's output limits as two 3-lists of floats."""
+        lo, hi = self.controller.output_limits
+        return (np.broadcast_to(np.asarray(lo, dtype=float), (3,)).tolist(),
+                np.broadcast_to(np.asarray(hi, dtype=float), (3,)).tolist())
 
     def command_from_accel(self, accel, yaw_ref: float) -> PositionCommand:
         """Thrust and attitude for a wanted acceleration (steps 3-7 alone; no controller update)."""
