@@ -94,6 +94,17 @@ _NAN3, _NAN5 = (math.nan,) * 3, (math.nan,) * 5     # StepInfo's defaults, for t
 OBSERVER_OFF, OBSERVER_ACTIVE, OBSERVER_FROZEN = 0, 1, 2
 
 
+def _finite_sum(*seqs) -> bool:
+    """The sum of every component of these flat sequences of floats is a finite float: then each
+    is finite (the one test on the flight's path). False for a nan or inf, an overflow or a
+    non-number: :func:`_finite` then looks component by component."""
+    try:
+        s = sum(seqs[0]) + sum(seqs[1]) + sum(seqs[2]) + sum(seqs[3])
+    except TypeError:
+        return False
+    return type(s) is float and math.isfinite(s)
+
+
 def _finite(*arrays) -> bool:
     """Every component of these 1-D arrays (or sequences) is finite (floats, no temporaries)."""
     isfinite = math.isfinite
@@ -174,8 +185,9 @@ class ControlStep:
         the autopilot flies the thrust this step sends (the force observer learns and feeds only
         then)."""
         # the telemetry as plain floats, once (the snapshot's arrays are read once per step)
-        p, v, q = _floats(snap.p), _floats(snap.v), _floats(snap.q)
-        if not _finite(p, v, q, snap.omega) or not 0.5 < math.hypot(*q) < 2.0:
+        p, v, q, w = _floats(snap.p), _floats(snap.v), _floats(snap.q), _floats(snap.omega)
+        if (not (_finite_sum(p, v, q, w) or _finite(p, v, q, w))
+                or not 0.5 < math.hypot(*q) < 2.0):
             bad = check_finite(position=snap.p, velocity=snap.v, attitude=snap.q,
                                angular_velocity=snap.omega)
             if bad is None:                    # finite, but zero, denormal or huge: no rotation
@@ -192,7 +204,10 @@ class ControlStep:
         # the loop's thrust limits in newtons follow the live hover estimate, so that its clip (and
         # its vertical priority at the top) is the same as the normalised gate's
         scale_n = weight / hover_norm                      # newtons per unit of thrust_norm
-        self.position_loop.set_thrust_limits(lim.thrust_min_norm * scale_n, lim.thrust_max_norm * scale_n)
+        loop = self.position_loop
+        lo_n, hi_n = lim.thrust_min_norm * scale_n, lim.thrust_max_norm * scale_n
+        if lo_n != loop.thrust_min_n or hi_n != loop.thrust_max_n:   # (set already: nothing new)
+            loop.set_thrust_limits(lo_n, hi_n)
         obs = self.observer
         offset = force = None
         if obs is not None:
@@ -220,8 +235,7 @@ class ControlStep:
         if lag is None:
             if blend_r is not None:
                 v = _plus(v, blend_r)
-            cmd = self.position_loop.update(ref.p, ref.v, ref.a, ref.yaw, p, v, dt_s,
-                                            accel_offset=offset)
+            cmd = loop.update(ref.p, ref.v, ref.a, ref.yaw, p, v, dt_s, accel_offset=offset)
         else:
             if lag.identify and math.isfinite(ref.t):   # the autopilot follows the stream: identify
                 lag.observe(sp.unit4(q), dt_s)
@@ -234,7 +248,7 @@ class ControlStep:
             if type(rp) is not tuple or type(rv) is not tuple or type(ra) is not tuple:
                 rp, rv, ra = tuple(_floats(rp)), tuple(_floats(rv)), tuple(_floats(ra))
             rp, rv, ra = lag.reference(rp, rv, ra, ref.j)
-            cmd = self.position_loop.update(rp, rv, ra, ref.yaw, p, v, dt_s, accel_offset=offset)
+            cmd = loop.update(rp, rv, ra, ref.yaw, p, v, dt_s, accel_offset=offset)
         # |f| = thrust / m: the mass cancels in the normalised thrust
         thrust_norm = hover_norm * cmd.thrust_n / weight
         if self.rates:
