@@ -230,9 +230,9 @@ class LagCompensation:
     def reset(self) -> None:
         """A fresh flight: the lag model at rest, tau back to the configured value."""
         self.identifier.reset()
-        self._am = [0.0, 0.0, 0.0]          # the lag model's acceleration
-        self._am_lp = [0.0, 0.0, 0.0]       # F a_m
-        self._v_lp: list | None = None      # F v
+        self._am = (0.0, 0.0, 0.0)          # the lag model's acceleration
+        self._am_lp = (0.0, 0.0, 0.0)       # F a_m
+        self._v_lp: tuple | None = None     # F v
         self._v_f: list | None = None       # the rate filter's velocity
         self._ac = (0.0, 0.0, 0.0)          # the last commanded acceleration
         self._q_cmd = None                  # the last commanded attitude
@@ -269,22 +269,17 @@ class LagCompensation:
         v0, v1, v2 = v[0], v[1], v[2]
         vlp = self._v_lp
         if vlp is None:
-            vlp = self._v_lp = [v0, v1, v2]
-        am, alp = self._am, self._am_lp
-        m0, m1, m2 = am
+            vlp = (v0, v1, v2)
+        m0, m1, m2 = self._am
+        f0, f1, f2 = vlp                     # F v
+        n0, n1, n2 = self._am_lp              # F a_m
         # (1 - F) a_m + s F v, with s F v = (v - F v) / T_b (its discrete form)
-        w = vlp[0] + k * (v0 - vlp[0])
-        l = alp[0] + k * (m0 - alp[0])
-        vlp[0], alp[0] = w, l
-        a00 = m0 - l + (v0 - w) * d_gain
-        w = vlp[1] + k * (v1 - vlp[1])
-        l = alp[1] + k * (m1 - alp[1])
-        vlp[1], alp[1] = w, l
-        a01 = m1 - l + (v1 - w) * d_gain
-        w = vlp[2] + k * (v2 - vlp[2])
-        l = alp[2] + k * (m2 - alp[2])
-        vlp[2], alp[2] = w, l
-        a02 = m2 - l + (v2 - w) * d_gain
+        f0, f1, f2 = f0 + k * (v0 - f0), f1 + k * (v1 - f1), f2 + k * (v2 - f2)
+        n0, n1, n2 = n0 + k * (m0 - n0), n1 + k * (m1 - n1), n2 + k * (m2 - n2)
+        self._v_lp, self._am_lp = (f0, f1, f2), (n0, n1, n2)
+        a00 = m0 - n0 + (v0 - f0) * d_gain
+        a01 = m1 - n1 + (v1 - f1) * d_gain
+        a02 = m2 - n2 + (v2 - f2) * d_gain
         if self.rate_filter_s > 0.0:
             vf = self._v_f
             if vf is None:
@@ -360,7 +355,5 @@ class LagCompensation:
             self._cmd_a = (-math.expm1(-dt_s / key[1]),
                            -math.expm1(-dt_s / self.thrust_tau_s) if self.thrust_tau_s > 0.0 else 1.0)
         a, az = self._cmd_a
-        am = self._am
-        am[0] += a * (c0 - am[0])
-        am[1] += a * (c1 - am[1])
-        am[2] += az * (c2 - am[2])
+        m0, m1, m2 = self._am
+        self._am = (m0 + a * (c0 - m0), m1 + a * (c1 - m1), m2 + az * (c2 - m2))
