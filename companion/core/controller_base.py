@@ -174,6 +174,9 @@ class ControllerBase:
 
     def _count_step(self, dt_s) -> float:
         """Check ``dt_s`` and record the step statistics; returns ``dt_s`` as a float."""
+        if dt_s == self.step_s and type(dt_s) is float:   # on the grid: no deviation to record
+            self.updates += 1
+            return dt_s
         if isinstance(dt_s, bool):
             raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
         dt = float(dt_s)
@@ -239,8 +242,14 @@ class ControllerBase:
             raise NonFiniteError.overflow(
                 f"{type(self).__name__}: the output overflowed to {[u0, u1, u2]} for finite inputs "
                 f"(error {[e0, e1, e2]}, error_rate {[r0, r1, r2]}); the controller has been reset")
-        c0, c1, c2 = self._finish(terms, u)
-        return c0, c1, c2
+        # _finish on 3 floats
+        self._pending = (terms, u)
+        self._terms_f = terms
+        if not self._limited:
+            return u0, u1, u2
+        (l0, l1, l2), (h0, h1, h2) = self._bounds_f
+        return (l0 if u0 < l0 else (h0 if u0 > h0 else u0), l1 if u1 < l1 else (h1 if u1 > h1 else u1),
+                l2 if u2 < l2 else (h2 if u2 > h2 else u2))
 
 
 def pid_form(integrator, gains: tuple, e: list, y: list, extra, dt_int: float, hi: list):

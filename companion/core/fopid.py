@@ -86,9 +86,10 @@ class FOPID(ControllerBase):
             if self._prime_d:
                 self._d_op.prime(np.array(x))
             self._fresh = False
+        cap = 2.0 * self.step_s                  # the integrator's step is capped at 2 step_s
         p, i, d, u = pid_form(self._integral, self._gains_f, e, self._d_op._push(x),
                               self._no_extra if extra is None else extra,
-                              min(dt, 2.0 * self.step_s), self._bounds_f[1])
+                              cap if cap < dt else dt, self._bounds_f[1])
         return {"p": p, "i": i, "d": d}, u
 
     def _law(self, e, r, dt):
