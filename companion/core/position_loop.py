@@ -331,7 +331,13 @@ class PositionLoop:
         lx, ly, lz, hx, hy, hz = d["_lim_cache"]
         control_limited = not (lx < ux < hx and ly < uy < hy and lz < uz < hz)
         if accel_offset is not None:
-            ox, oy, oz = _floats3("accel_offset", accel_offset)
+            if type(accel_offset) is tuple and len(accel_offset) == 3:    # the flight's path
+                ox, oy, oz = accel_offset
+                if not (type(ox) is float and type(oy) is float and type(oz) is float
+                        and math.isfinite(ox + oy + oz)):
+                    ox, oy, oz = _floats3("accel_offset", accel_offset)
+            else:
+                ox, oy, oz = _floats3("accel_offset", accel_offset)
             ux, uy, uz = ux + ox, uy + oy, uz + oz
         if self.feedforward:
             ux, uy, uz = ux + fx, uy + fy, uz + fz
