@@ -188,9 +188,20 @@ def _gate_finite(q_d, limits: Limits) -> tuple[tuple, bool]:
     return _limit_tilt_f(*q, limits.tilt_max_rad)
 
 
+def _finite_q_thrust(q_d, thrust_norm) -> bool:
+    """A 4-tuple of floats and a float whose sum is finite (then each is): the flight's path,
+    one test. False for anything else: :func:`_all_finite` then looks at each value."""
+    if type(q_d) is not tuple or type(thrust_norm) is not float or len(q_d) != 4:
+        return False
+    w, x, y, z = q_d
+    if not (type(w) is float and type(x) is float and type(y) is float and type(z) is float):
+        return False
+    return math.isfinite(w + x + y + z + thrust_norm)
+
+
 def make_attitude_setpoint(q_d, thrust_norm: float, limits: Limits) -> Setpoint:
     """Checked attitude + thrust setpoint; raises UnsafeSetpoint for non-finite input."""
-    if not _all_finite(q_d, thrust_norm):
+    if not (_finite_q_thrust(q_d, thrust_norm) or _all_finite(q_d, thrust_norm)):
         raise NonFiniteSetpoint(f"non-finite setpoint: q={q_d}, thrust={thrust_norm}")
     q, tilted = _gate_finite(q_d, limits)
     thr = float(thrust_norm)

@@ -185,7 +185,16 @@ class ControlStep:
         the autopilot flies the thrust this step sends (the force observer learns and feeds only
         then)."""
         # the telemetry as plain floats, once (the snapshot's arrays are read once per step)
-        p, v, q, w = _floats(snap.p), _floats(snap.v), _floats(snap.q), _floats(snap.omega)
+        p, v, q, w = snap.p, snap.v, snap.q, snap.omega
+        ndarray = np.ndarray
+        if type(p) is ndarray:
+            p = p.tolist()
+        if type(v) is ndarray:
+            v = v.tolist()
+        if type(q) is ndarray:
+            q = q.tolist()
+        if type(w) is ndarray:
+            w = w.tolist()
         if (not (_finite_sum(p, v, q, w) or _finite(p, v, q, w))
                 or not 0.5 < math.hypot(*q) < 2.0):
             bad = check_finite(position=snap.p, velocity=snap.v, attitude=snap.q,
