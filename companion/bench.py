@@ -21,6 +21,7 @@ Timing lives here and only here: tests never assert on speed (a shared machine i
 from __future__ import annotations
 
 import contextlib
+import gc
 import io
 import json
 import math
@@ -147,24 +148,46 @@ def format_sim(result: dict) -> str:
 # bench step: one control step, and the fractional operators
 # ------------------------------------------------------------------------------------------------
 
-def time_calls(fn: Callable[[], object], n: int, warmup: int = 100) -> dict:
+def time_calls(fn: Callable[[], object], n: int, warmup: int = 100,
+               between: Callable[[], object] | None = None, freeze_gc: bool = False) -> dict:
     """Call ``fn`` ``warmup`` times untimed, then ``n`` times, each timed on its own
     (``time.perf_counter``); the per-call cost in microseconds: median, p99, max, mean and ``n``.
 
     Any zero-argument callable: a position-loop step, an operator's step, or the whole flight step.
-    The timer's own cost (about 0.1 us here) is included.
+    The timer's own cost (about 0.1 us here) is included. ``between``: called untimed after each
+    call (what another thread does in the process being imitated); ``freeze_gc``: every object
+    alive before the timing moved to the collector's permanent generation, as ``companion fly``
+    does before its flight (:class:`companion.service.model.GcPauses`), and let go after.
     """
     if n < 1:
         raise ValueError(f"n: at least 1, got {n}")
     for _ in range(warmup):
         fn()
+        if between is not None:
+            between()
+    if freeze_gc:
+        gc.collect()
+        gc.freeze()
     clock = time.perf_counter
     us = []
-    for _ in range(n):
-        t0 = clock()
-        fn()
-        us.append((clock() - t0) * 1e6)
+    try:
+        for _ in range(n):
+            t0 = clock()
+            fn()
+            us.append((clock() - t0) * 1e6)
+            if between is not None:
+                between()
+    finally:
+        if freeze_gc:
+            gc.unfreeze()
     return stats_us(us)
+
+
+def time_flight_step(fn, n: int) -> dict:
+    """:func:`time_calls` for a :func:`flight_step_callable` as ``companion fly`` runs it: the
+    collector frozen as the service freezes it, and each queued log row taken off the queue
+    between the steps, untimed (the row writer thread's part: off the step)."""
+    return time_calls(fn, n, between=getattr(fn, "writer", None), freeze_gc=True)
 
 
 def stats_us(us: list[float]) -> dict:
@@ -364,6 +387,19 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
         st["queue"].put((row, rec.row_values))
         return fields, row
 
+    def writer():
+        """The row writer thread's part of the queued rows (off the step: :func:`time_flight_step`
+        calls it untimed): each taken off the queue, and let go. Returns how many."""
+        q = st["queue"]
+        n = 0
+        while not q.empty():
+            q.get_nowait()
+            n += 1
+        return n
+
+    if values is None:
+        step.writer = writer
+
     info = {"controller": setup.controller_name, "type": setup.gains["position"]["type"],
             "inner_loop": cfg.inner_loop, "vehicle": setup.vehicle_name,
             "trajectory": setup.trajectory_name, "rate_hz": 1.0 / cfg.step_s,
@@ -423,7 +459,7 @@ def bench_step(controllers: list[str] | None = None, n: int = 5000, operators: b
         inner = ("autopilot", "companion") if _has_attitude(name) else ("autopilot",)
         for inner_loop in inner:
             fn, info = flight_step_callable(name, inner_loop, log_row="queued")
-            flight.append({**info, **time_calls(fn, n)})
+            flight.append({**info, **time_flight_step(fn, n)})
         fn, info = position_step_callable(name)
         steps.append({**info, **time_calls(fn, n)})
     out = {"bench": "step", "what": FLIGHT_STEP_WHAT, "calls": n, "flight_step": flight,
@@ -510,7 +546,7 @@ def bench_summary(quick: bool = False, controller: str | None = None) -> dict:
     why = dict(NOT_MEASURED)
     name = controller or default_flight_controller() or "fopid-splane"
     fn, info = flight_step_callable(name, log_row="queued")
-    step = time_calls(fn, 2000 if quick else 10000)
+    step = time_flight_step(fn, 2000 if quick else 10000)
     pfn, pinfo = position_step_callable(name)
     pos = time_calls(pfn, 2000 if quick else 10000)
     sim = bench_sim(repeat=1 if quick else 3)

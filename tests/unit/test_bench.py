@@ -24,6 +24,29 @@ def test_time_calls_calls_the_callable_and_orders_its_statistics():
         bench.time_calls(lambda: None, 0)
 
 
+def test_time_calls_runs_between_untimed_and_lets_the_frozen_collector_go():
+    # GIVEN a callable and a "between" each counting their calls, the collector not frozen
+    import gc
+    calls, between, frozen_then = [], [], []
+    assert gc.get_freeze_count() == 0
+    # WHEN timed 20 times after 3 warm-up calls with the collector frozen
+    r = bench.time_calls(lambda: calls.append(gc.get_freeze_count()), 20, warmup=3,
+                         between=lambda: between.append(1), freeze_gc=True)
+    # THEN "between" followed every call, the timed calls ran frozen, and the freeze is undone
+    assert len(calls) == len(between) == 23 and r["n"] == 20
+    assert all(c > 0 for c in calls[3:]) and gc.get_freeze_count() == 0
+
+
+def test_the_queued_flight_step_leaves_its_rows_to_the_writer_part():
+    # GIVEN the flight step as bench step times it (its rows queued for the writer thread)
+    fn, _ = bench.flight_step_callable("z410-fopid-splane", flight_s=0.5, log_row="queued")
+    # WHEN a few steps run, then the writer part
+    rows = [fn()[1] for _ in range(5)]
+    # THEN each step queued a row record, and the writer part takes them all off the queue
+    assert all(isinstance(r, rec.Row) for r in rows)
+    assert fn.writer() == 5 and fn.writer() == 0
+
+
 def test_stats_us_takes_the_nearest_rank_p99():
     us = [float(k) for k in range(1, 201)]            # 1 .. 200
     s = bench.stats_us(us)
