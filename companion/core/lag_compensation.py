@@ -194,6 +194,96 @@ class LagIdentifier:
         self.tau_s = max(self.tau_min_s, min(self.tau_max_s, t))
 
 
+class DelayIdentifier:
+    """Output-error identification of the pure delay ``D`` in front of the attitude lag (module
+    docstring, 4): a bank of models ``y_j' = (u(t - D_j) - y_j) / tau`` (``tau`` the lag in use),
+    ``D_j`` evenly spaced on ``[0, delay_max_s]``, each scored as :class:`LagIdentifier` scores
+    its candidates (the same window, excitation gate and parabolic interpolation); the estimate
+    ``delay_s`` moves towards the best at most ``delay_rate`` seconds per second, within
+    ``[0, delay_max_s]``. ``update(u, y, tau_s, dt_s)``: the tilt commanded last step and the one
+    measured now (2-tuples)."""
+
+    def __init__(self, delay0_s: float, delay_max_s: float, window_s: float, delay_rate: float,
+                 min_excitation_deg: float):
+        self.delay0_s = float(delay0_s)
+        self.delay_max_s = float(delay_max_s)
+        self.window_s = float(window_s)
+        self.delay_rate = float(delay_rate)
+        self.e0_min = math.radians(min_excitation_deg) ** 2
+        self.candidates = tuple(self.delay_max_s * i / (N_CANDIDATES - 1) for i in range(N_CANDIDATES))
+        self._dt = self._key = None
+        self.reset()
+
+    def reset(self) -> None:
+        self.delay_s = self.delay0_s
+        self.identified = False
+        self.target_s = math.nan
+        self._u: list = []                      # the commanded tilts, newest last
+        self._yx = [math.nan] * N_CANDIDATES
+        self._yy = [math.nan] * N_CANDIDATES
+        self._err = [0.0] * N_CANDIDATES
+        self._e0 = 0.0
+        self._weight = 0.0
+
+    def update(self, u, y, tau_s: float, dt_s: float) -> float:
+        """One step; returns the estimate ``delay_s``."""
+        ux, uy = u
+        mx, my = y
+        if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(mx) and math.isfinite(my)):
+            return self.delay_s
+        key = (dt_s, tau_s)
+        if key != self._key:
+            self._key = key
+            self._alpha = -math.expm1(-dt_s / tau_s) if tau_s > 0.0 else 1.0
+            self._lag_steps = tuple(int(round(d / dt_s)) for d in self.candidates)
+            self._forget = math.exp(-dt_s / self.window_s)
+        buf = self._u
+        buf.append((ux, uy))
+        n = len(buf)
+        keep_n = self._lag_steps[-1] + 1
+        if n > keep_n:
+            del buf[:n - keep_n]
+            n = keep_n
+        yx, yy, err = self._yx, self._yy, self._err
+        lam = self._forget
+        keep = 1.0 - lam
+        a = self._alpha
+        if yx[0] != yx[0]:
+            for i in range(N_CANDIDATES):
+                yx[i], yy[i] = mx, my
+        for i, k in enumerate(self._lag_steps):
+            cx, cy = buf[-1 - k] if k < n else buf[0]
+            xi = yx[i] + a * (cx - yx[i])
+            yi = yy[i] + a * (cy - yy[i])
+            yx[i], yy[i] = xi, yi
+            dx, dy = xi - mx, yi - my
+            err[i] = lam * err[i] + keep * (dx * dx + dy * dy)
+        dx, dy = ux - mx, uy - my
+        self._e0 = lam * self._e0 + keep * (dx * dx + dy * dy)
+        self._weight = lam * self._weight + keep
+        if self._weight > 0.5 and n == keep_n:
+            self._estimate(dt_s)
+        return self.delay_s
+
+    def _estimate(self, dt_s: float) -> None:
+        err = self._err
+        i = min(range(N_CANDIDATES), key=err.__getitem__)
+        if not (self._e0 / self._weight > self.e0_min and err[i] < 0.8 * self._e0):
+            return                                  # the command does not move enough to tell
+        c = self.candidates
+        if 0 < i < N_CANDIDATES - 1:                # parabola through three evenly spaced points
+            den = err[i - 1] - 2.0 * err[i] + err[i + 1]
+            shift = 0.5 * (err[i - 1] - err[i + 1]) / den if den > 0.0 else 0.0
+            target = c[i] + max(-1.0, min(1.0, shift)) * (c[1] - c[0])
+        else:
+            target = c[i]
+        self.target_s = target
+        self.identified = True
+        step = self.delay_rate * dt_s
+        d = self.delay_s + max(-step, min(step, target - self.delay_s))
+        self.delay_s = max(0.0, min(self.delay_max_s, d))
+
+
 class LagCompensation:
     """The three corrections of the module docstring for one flight (or one simulated run).
 
@@ -209,7 +299,8 @@ class LagCompensation:
                  identify_window_s: float = 10.0, tau_rate: float = 0.05,
                  min_excitation_deg: float = 1.0, delay_s: float = 0.0, horizon_tau: float = 1.0,
                  accel_blend_s: float = 0.2, rate_filter_s: float = 0.0,
-                 thrust_tau_s: float = 0.05):
+                 thrust_tau_s: float = 0.05, delay_predict: bool = False,
+                 identify_delay: bool = False, delay_max_s: float = 0.3, delay_rate: float = 0.05):
         self.tau_min_s = _num("tau_min_s", tau_min_s, 0.0, 5.0, lo_open=True)
         self.tau_max_s = _num("tau_max_s", tau_max_s, self.tau_min_s, 5.0, lo_open=True)
         self.tau0_s = _num("attitude_tau_s", tau_s, self.tau_min_s, self.tau_max_s)
@@ -221,6 +312,14 @@ class LagCompensation:
         self.accel_blend_s = _num("accel_blend_s", accel_blend_s, 0.0, 60.0, lo_open=True)
         self.rate_filter_s = _num("rate_filter_s", rate_filter_s, 0.0, 1.0)
         self.thrust_tau_s = _num("thrust_tau_s", thrust_tau_s, 0.0, 2.0)
+        self.delay_predict = bool(delay_predict)
+        self.identify_delay = bool(identify_delay)
+        self.delay_max_s = _num("delay_max_s", delay_max_s, 0.0, 1.0, lo_open=True)
+        if self.identify_delay and self.delay_s > self.delay_max_s:
+            raise ParameterError("delay_s", f"at most delay_max_s ({self.delay_max_s:g})", delay_s)
+        self.delay_identifier = DelayIdentifier(
+            self.delay_s, self.delay_max_s, _num("identify_window_s", identify_window_s, 0.0, 600.0, lo_open=True),
+            _num("delay_rate", delay_rate, 0.0, 10.0), min_excitation_deg)
         self.identifier = LagIdentifier(
             self.tau0_s, self.tau_min_s, self.tau_max_s,
             _num("identify_window_s", identify_window_s, 0.0, 600.0, lo_open=True),
@@ -230,6 +329,8 @@ class LagCompensation:
     def reset(self) -> None:
         """A fresh flight: the lag model at rest, tau back to the configured value."""
         self.identifier.reset()
+        self.delay_identifier.reset()
+        self._hist: list = []               # delay_predict: the lag model's accelerations, newest last
         self._am = [0.0, 0.0, 0.0]          # the lag model's acceleration
         self._am_lp = [0.0, 0.0, 0.0]       # F a_m
         self._v_lp: list | None = None      # F v
@@ -248,11 +349,22 @@ class LagCompensation:
         """The lag in use: identified (``identify``) or configured."""
         return self.identifier.tau_s
 
+    @property
+    def delay_now_s(self) -> float:
+        """The delay in use beyond the telemetry age: identified (``identify_delay``) or
+        ``delay_s``."""
+        return self.delay_identifier.delay_s if self.identify_delay else self.delay_s
+
     def observe(self, q_meas, dt_s: float) -> None:
         """The attitude measured now (a unit 4-tuple) against the one commanded last step:
         identification (only with ``identify``, once a command was given)."""
-        if self.identify and self._q_cmd is not None:
-            self.identifier.update(body_z_xy(self._q_cmd), body_z_xy(q_meas), dt_s)
+        if self._q_cmd is None:
+            return
+        u, y = body_z_xy(self._q_cmd), body_z_xy(q_meas)
+        if self.identify:
+            self.identifier.update(u, y, dt_s)
+        if self.identify_delay:
+            self.delay_identifier.update(u, y, self.identifier.tau_s, dt_s)
 
     def predict(self, p, v, age_s: float, dt_s: float):
         """``(p, v)`` as the controller is to see them (3-tuples): predicted ``h`` ahead with
@@ -272,6 +384,14 @@ class LagCompensation:
             vlp = self._v_lp = [v0, v1, v2]
         am, alp = self._am, self._am_lp
         m0, m1, m2 = am
+        delay = self.delay_now_s
+        roll = 0
+        if self.delay_predict and self.predict_on:
+            # the commands in flight: the state is age + delay older than the setpoint's effect
+            age_r = min(age_s, MAX_AGE_S) if age_s > 0.0 else 0.0
+            roll = min(int((age_r + delay) / dt_s + 1e-9), len(self._hist))
+            if roll > 0:                            # the model's acceleration at the state's time
+                m0, m1, m2 = self._hist[-roll]
         # (1 - F) a_m + s F v, with s F v = (v - F v) / T_b (its discrete form)
         w = vlp[0] + k * (v0 - vlp[0])
         l = alp[0] + k * (m0 - alp[0])
@@ -299,12 +419,14 @@ class LagCompensation:
         # nan compares False: 0; beyond MAX_AGE_S (stale: the failsafe's business) no further
         age = min(age_s, MAX_AGE_S) if age_s > 0.0 else 0.0
         tau, tau_z = self.identifier.tau_s, self.thrust_tau_s
-        hr = self.delay_s + self.horizon_tau * tau
-        hrz = self.delay_s + self.horizon_tau * tau_z
+        hr = delay + self.horizon_tau * tau
+        hrz = delay + self.horizon_tau * tau_z
         h, hz = age + hr, age + hrz
         self.horizon_s, self.horizon_z_s = h, hz
         self.horizon_ref_s, self.horizon_ref_z_s = hr, hrz
         ac = self._ac
+        if roll > 0:
+            return self._rollout(p, (v0, v1, v2), (a00, a01, a02), (m0, m1, m2), roll, h, hz, dt_s)
         # predict_state's sums, the horizontal axes over h (tau), the vertical over hz (tau_z)
         key = (h, tau, hz, tau_z)
         if key != self._gains_key:
@@ -317,6 +439,38 @@ class LagCompensation:
         return ((p0 + v0 * h + a00 * hh + gx * g2, p1 + v1 * h + a01 * hh + gy * g2,
                  p2 + v2 * hz + a02 * hhz + gz * g2z),
                 (v0 + a00 * h + gx * g1, v1 + a01 * h + gy * g1, v2 + a02 * hz + gz * g1z))
+
+    def _rollout(self, p, v, a0, base, n: int, h: float, hz: float, dt_s: float):
+        """The prediction with ``delay_predict`` (module docstring, 4): over ``T = n dt_s`` the
+        lag model's accelerations to the commands already sent (the last ``n``) plus the force the
+        model does not know (``a0 - base``, ``base`` the model's at the state's time), then the
+        rest of the horizon (``h - T``, ``hz - T``) as without it."""
+        hist = self._hist
+        t_roll = n * dt_s
+        tt = 0.5 * t_roll * t_roll
+        dd = dt_s * dt_s
+        out_p, out_v = [], []
+        ac, last = self._ac, hist[-1]
+        for ax in range(3):
+            d = a0[ax] - base[ax]
+            s1 = s2 = 0.0
+            w = n - 0.5
+            for i in range(len(hist) - n, len(hist)):
+                a = hist[i][ax]
+                s1 += a
+                s2 += a * w
+                w -= 1.0
+            pp = p[ax] + v[ax] * t_roll + d * tt + dd * s2
+            vv = v[ax] + d * t_roll + dt_s * s1
+            e = (h if ax < 2 else hz) - t_roll
+            if e > 0.0:
+                g1, g2 = horizon_gains(e, self.identifier.tau_s if ax < 2 else self.thrust_tau_s)
+                a_end, gap = last[ax] + d, ac[ax] - last[ax]
+                pp += vv * e + 0.5 * a_end * e * e + gap * g2
+                vv += a_end * e + gap * g1
+            out_p.append(pp)
+            out_v.append(vv)
+        return (out_p[0], out_p[1], out_p[2]), (out_v[0], out_v[1], out_v[2])
 
     def reference(self, p_ref, v_ref, a_ref, jerk):
         """The reference the controller is to track, ``(p, v, a)`` (3-tuples; ``jerk`` None:
@@ -339,7 +493,8 @@ class LagCompensation:
             return p_ref, v_ref, a_ref
         # the whole of delay + tau: the share of it the reference was taken ahead by is the
         # acceleration's there, the rest is the lag's inverse (predict or not, the same lead)
-        h, hz = self.delay_s + self.identifier.tau_s, self.delay_s + self.thrust_tau_s
+        d = self.delay_now_s
+        h, hz = d + self.identifier.tau_s, d + self.thrust_tau_s
         lx, ly, lz = h * j0, h * j1, hz * j2
         self.lead_f = (lx, ly, lz)
         return p_ref, v_ref, (f0 + lx, f1 + ly, f2 + lz)
@@ -364,3 +519,13 @@ class LagCompensation:
         am[0] += a * (c0 - am[0])
         am[1] += a * (c1 - am[1])
         am[2] += az * (c2 - am[2])
+        if self.delay_predict:
+            hist = self._hist
+            hist.append((am[0], am[1], am[2]))
+            if len(hist) > self._hist_n(dt_s):
+                del hist[0]
+
+    def _hist_n(self, dt_s: float) -> int:
+        """The commands a prediction can reach back to: the oldest telemetry and the longest
+        delay."""
+        return int((MAX_AGE_S + max(self.delay_max_s, self.delay_s)) / dt_s) + 2

@@ -46,6 +46,16 @@ LAG_COMPENSATION: dict = {
                           doc="lag of the vertical acceleration to the collective thrust (motors)"),
     "rate_filter_s": Field(float, min=0.0, max=0.5, default=0.0,
                            doc="low-pass on the velocity of the error rate (0: none)"),
+    "delay_predict": Field(bool, default=False,
+                           doc="predict over the commands in flight: the lag model's response to the "
+                               "setpoints of the last telemetry age + delay (a Smith predictor)"),
+    "identify_delay": Field(bool, default=False,
+                            doc="identify delay_s on line (the link's round trip beyond the measured "
+                                "age) from commanded against measured tilt; delay_s is the start"),
+    "delay_max_s": Field(float, min=0.02, max=0.5, default=0.3,
+                         doc="upper bound of the identified delay"),
+    "delay_rate": Field(float, min=0.0, max=1.0, default=0.05,
+                        doc="fastest change of the identified delay, s per s"),
 }
 
 SCHEMA: dict = {
@@ -279,6 +289,9 @@ def lag_compensation(data: dict, switch: str | None = None, file: str = "compani
     if not lc["tau_min_s"] <= lc["attitude_tau_s"] <= lc["tau_max_s"]:
         raise ConfigError(file, key + "attitude_tau_s", f"in [tau_min_s, tau_max_s] "
                           f"([{lc['tau_min_s']}, {lc['tau_max_s']}])", lc["attitude_tau_s"])
+    if lc.get("identify_delay") and not lc["delay_s"] <= lc.get("delay_max_s", 0.3):
+        raise ConfigError(file, key + "delay_s", f"at most delay_max_s ({lc['delay_max_s']})",
+                          lc["delay_s"])
     return LagCompensation(lc.pop("attitude_tau_s"), **lc)
 
 

@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 from companion.config import ConfigError
-from companion.core.lag_compensation import (LagCompensation, LagIdentifier, body_z_xy,
+from companion.core.lag_compensation import (DelayIdentifier, LagCompensation, LagIdentifier, body_z_xy,
                                              horizon_gains, predict_state)
 
 REPO = Path(__file__).resolve().parents[2]
@@ -387,3 +387,102 @@ def test_the_lead_is_delay_plus_tau_times_jerk_whatever_the_horizon():
         ra = lc.reference(p, v, a, jerk)[2]
         lead = (0.29, 0.29, 0.06)
         assert ra == pytest.approx(tuple(a[i] + lead[i] * jerk[i] for i in range(3)), abs=1e-12)
+
+
+# ------------------------------------------------------------------------------------------------
+# the delay in front of the lag (a link's round trip the telemetry age does not show)
+
+def _delayed_response(delay_s: float, tau_s: float, dt: float, n: int, noise: float = 0.0):
+    """The command of :func:`_lagged_response` and the first-order response to it delayed by
+    ``delay_s`` (a whole number of steps)."""
+    u, _ = _lagged_response(tau_s, dt, n)
+    k_d = int(round(delay_s / dt))
+    ud = np.concatenate([np.repeat(u[:1], k_d, axis=0), u[:len(u) - k_d]])
+    y = np.zeros_like(u)
+    y[0] = u[0]
+    a = -math.expm1(-dt / tau_s)
+    for k in range(1, n):
+        y[k] = y[k - 1] + a * (ud[k - 1] - y[k - 1])
+    rng = np.random.default_rng(5)
+    return u, y + noise * rng.normal(size=y.shape)
+
+
+@pytest.mark.parametrize("true_delay", [0.0, 0.05, 0.1, 0.17])
+def test_the_delay_identification_recovers_a_known_delay(true_delay):
+    # GIVEN 60 s of commanded tilt and the lagged response to it, delayed by a known round trip
+    dt, tau = 0.01, 0.2
+    u, y = _delayed_response(true_delay, tau, dt, 6000, noise=0.002)
+    ident = DelayIdentifier(0.0, 0.3, window_s=10.0, delay_rate=0.5, min_excitation_deg=1.0)
+    # WHEN it is identified step by step (the command sent last step, the tilt measured now)
+    for k in range(1, len(u)):
+        ident.update(tuple(u[k - 1]), tuple(y[k]), tau, dt)
+    # THEN the estimate is the true delay within 10 ms, starting from 0
+    assert ident.identified
+    assert ident.delay_s == pytest.approx(true_delay, abs=0.01)
+
+
+def test_the_delay_estimate_is_bounded_rate_limited_and_kept_without_excitation():
+    dt, tau = 0.01, 0.2
+    ident = DelayIdentifier(0.04, 0.15, window_s=5.0, delay_rate=0.02, min_excitation_deg=1.0)
+    for _ in range(3000):                                 # hover: nothing to identify
+        ident.update((0.001, 0.0), (0.001, 0.0), tau, dt)
+    assert not ident.identified and ident.delay_s == 0.04
+    u, y = _delayed_response(0.28, tau, dt, 4000)          # beyond the bound
+    delays = [ident.update(tuple(u[k - 1]), tuple(y[k]), tau, dt) for k in range(1, len(u))]
+    assert np.abs(np.diff(delays)).max() <= 0.02 * dt + 1e-15
+    assert ident.identified and ident.delay_s == 0.15
+    ident.reset()
+    assert ident.delay_s == 0.04 and not ident.identified
+
+
+def test_the_lag_compensation_identifies_the_delay_from_attitudes_and_uses_it():
+    dt, tau = 0.01, 0.2
+    u, y = _delayed_response(0.1, tau, dt, 6000)
+    lc = LagCompensation(tau, identify_delay=True, delay_rate=0.5, horizon_tau=0.0)
+    for k in range(1, len(u)):
+        lc.commanded((0.0, 0.0, 0.0), _tilted(*u[k - 1]), dt)
+        lc.observe(_tilted(*y[k]), dt)
+    assert lc.delay_now_s == pytest.approx(0.1, abs=0.01)
+    lc.predict((0.0,) * 3, (0.0,) * 3, 0.02, dt)
+    assert lc.horizon_s == pytest.approx(0.02 + lc.delay_now_s)      # horizon_tau 0: age + delay
+    _, _, a = lc.reference((0.0,) * 3, (0.0,) * 3, (0.0,) * 3, (1.0, 0.0, 0.0))
+    assert a[0] == pytest.approx(lc.delay_now_s + tau)               # the lead: (delay + tau) j
+    lc.reset()
+    assert lc.delay_now_s == 0.0
+
+
+def test_the_rollout_predicts_the_vehicle_that_flies_the_commands_in_flight():
+    # GIVEN a vehicle whose acceleration is the first-order response (tau) to the commands sent
+    # ``delay`` earlier, seen through telemetry ``age`` old, under a constant unknown force
+    dt, tau, delay, age = 0.01, 0.2, 0.1, 0.03
+    force = (0.3, -0.2, 0.1)
+    n = 1500
+    t = np.arange(n) * dt
+    cmd = np.stack([1.5 * np.sin(2.1 * t), np.sign(np.sin(0.8 * t)), 0.3 * np.cos(1.7 * t)], 1)
+    k_d = int(round(delay / dt))
+    a_mod = np.zeros((n, 3))
+    al = -math.expm1(-dt / tau)
+    alz = -math.expm1(-dt / 0.05)
+    for k in range(1, n):          # the model's response to the commands up to step k - 1
+        a_mod[k] = a_mod[k - 1] + np.array([al, al, alz]) * (cmd[k - 1] - a_mod[k - 1])
+    acc = np.concatenate([np.zeros((k_d, 3)), a_mod[:n - k_d]]) + force  # the vehicle's
+    v = np.concatenate([np.zeros((1, 3)), np.cumsum(acc[:-1] * dt, 0)])
+    p = np.concatenate([np.zeros((1, 3)), np.cumsum(v[:-1] * dt + 0.5 * acc[:-1] * dt * dt, 0)])
+    k_age = int(round(age / dt))
+    lc = LagCompensation(tau, delay_predict=True, delay_s=delay, accel_blend_s=0.3, horizon_tau=0.0)
+    off = LagCompensation(tau, delay_s=delay, accel_blend_s=0.3, horizon_tau=0.0)
+    err_on, err_off = [], []
+    for k in range(k_age + 1, n - k_d):
+        seen = (tuple(p[k - k_age]), tuple(v[k - k_age]))
+        # WHEN it predicts, the state is age old and the setpoint takes effect delay later
+        got = lc.predict(*seen, age, dt)
+        ref = off.predict(*seen, age, dt)
+        lc.commanded(tuple(cmd[k]), (1.0, 0.0, 0.0, 0.0), dt)
+        off.commanded(tuple(cmd[k]), (1.0, 0.0, 0.0, 0.0), dt)
+        if k > 600:
+            err_on.append(np.array(got[1]) - v[k + k_d])
+            err_off.append(np.array(ref[1]) - v[k + k_d])
+    # THEN its velocity is the one the vehicle will have, far closer than without the rollout
+    rms_on = np.sqrt((np.array(err_on) ** 2).mean(0))
+    rms_off = np.sqrt((np.array(err_off) ** 2).mean(0))
+    assert (rms_on < 0.02).all() and (rms_on < 0.2 * rms_off).all()
