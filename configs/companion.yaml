@@ -66,8 +66,8 @@ outer_loop:                 # options of the outer loop beyond the paper's law (
     accel_blend_s: 0.2      # measured acceleration below 1 / this, the lag model's above
     thrust_tau_s: 0.05      # vertical: the thrust's own lag (motors), not the attitude's
     rate_filter_s: 0.0      # low-pass on the velocity of the error rate (0: none)
-    delay_predict: true     # predict over the commands in flight (age + delay: a Smith predictor)
-    identify_delay: true    # identify delay_s on line (the round trip the age does not show)
+    delay_predict: false    # predict over the commands in flight (age + delay: a Smith predictor)
+    identify_delay: false   # identify delay_s on line (the round trip the age does not show)
     delay_max_s: 0.3        # its upper bound
     delay_rate: 0.05        # its fastest change, s per s
   velocity_blend:           # the error rate made of the tracked position's own rate (companion/core/velocity_blend.py)

@@ -52,6 +52,25 @@ and gives the outer loop three corrections, each switchable:
    reference's acceleration at its horizon ``h_r``; with ``horizon_tau`` 0 the prediction covers
    the age and ``delay_s`` and the lead still the lag); ``lead`` off keeps ``a_ref``.
 
+4. **The delay** in front of the lag (a link's latency: the uplink's, which no message shows,
+   and the downlink's beyond the age measured from the arrival): ``a(s) = e^{-D s} a_c / (1 + tau
+   s)``. Only the round trip ``D = d_up + d_down`` matters: the state is ``age + d_down`` old and
+   the setpoint takes effect ``d_up`` after it is sent, so the horizon is ``age + D``, and the
+   measured tilt, received now, is the response to the commands of ``D`` ago. With
+   ``identify_delay``, ``D`` (``delay_s`` in 2 and 3) is identified as ``tau`` is, by an output-
+   error bank (:class:`DelayIdentifier`): ``y_j' = (u(t - D_j) - y_j) / tau`` on the commanded
+   tilt of ``D_j`` ago (``D_j`` evenly on ``[0, delay_max_s]``, ``tau`` the lag in use), the best
+   (parabolic interpolation) approached at most ``delay_rate`` s per s from ``delay_s``. With
+   ``delay_predict`` the prediction of 2 rolls the lag model's accelerations to the commands
+   already sent (the last ``n = floor((age + D) / dt)``, which the vehicle flies over the
+   horizon: a Smith predictor) instead of holding the latest command:
+
+   ``v(h) = v + d T + dt sum_i a_m,i``,  ``p(h) = p + v T + d T^2 / 2 + dt^2 sum_i a_m,i (n - i - 1/2)``
+
+   with ``T = n dt``, ``d = a_0 - a_m,0`` the force the model does not know (``a_0`` as in 2, its
+   high-frequency part the model's acceleration at the state's time, ``a_m,0``); the rest of the
+   horizon (``h - T``) as in 2.
+
 Optionally (``rate_filter_s > 0``) the velocity the error rate is made of is low-passed (first
 order), for the jitter the S-plane term and the derivative make of a noisy velocity.
 

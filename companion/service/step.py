@@ -252,14 +252,7 @@ class ControlStep:
                                   thrust_norm_raw=thrust_norm)
         lag_v, force_v, state = _NAN5, _NAN3, OBSERVER_OFF
         if lag is not None:
-            if lag.delay_predict:
-                # the acceleration the setpoint sent asks for (after the tilt and thrust gates):
-                # the commands in flight are the ones the autopilot gets, not the unlimited wish
-                qt = q_target
-                tx, ty, tz = thrust_accel(setp.thrust_norm, hover_norm, self.g, qt[0], qt[1], qt[2], qt[3])
-                lag.commanded((tx, ty, tz + self.g), qt, dt_s)
-            else:
-                lag.commanded(cmd.accel_f, q_target, dt_s)
+            lag.commanded(cmd.accel_f, q_target, dt_s)
             lead = lag.lead_f
             lag_v = (lag.horizon_s, lag.identifier.tau_s, lead[0], lead[1], lead[2])
         if obs is not None:

@@ -313,6 +313,10 @@ def test_the_shipped_settings_build_it_only_when_switched_on(tmp_path):
     (lambda d: d.update(attitude_tau_s=5.0), "outer_loop.lag_compensation.attitude_tau_s"),
     (lambda d: d.update(horizon_tau=-0.5), "outer_loop.lag_compensation.horizon_tau"),
     (lambda d: d.update(rate_filter_s="none"), "outer_loop.lag_compensation.rate_filter_s"),
+    (lambda d: d.update(identify_delay="yes"), "outer_loop.lag_compensation.identify_delay"),
+    (lambda d: d.update(delay_predict=0), "outer_loop.lag_compensation.delay_predict"),
+    (lambda d: d.update(delay_max_s=2.0), "outer_loop.lag_compensation.delay_max_s"),
+    (lambda d: d.update(delay_rate=-0.1), "outer_loop.lag_compensation.delay_rate"),
 ])
 def test_a_wrong_key_is_refused_by_name(tmp_path, mutate, key):
     from companion.service import settings as st
@@ -334,6 +338,12 @@ def test_bounds_out_of_order_are_refused_when_it_is_on(tmp_path):
     with pytest.raises(ConfigError) as e:
         st.lag_compensation(data, "on")
     assert e.value.key == "outer_loop.lag_compensation.tau_min_s"
+    # the identified delay starts inside its bound
+    data = st.load(_settings_file(tmp_path, lambda d: d.update(identify_delay=True, delay_s=0.4,
+                                                               delay_max_s=0.2)))
+    with pytest.raises(ConfigError) as e:
+        st.lag_compensation(data, "on")
+    assert e.value.key == "outer_loop.lag_compensation.delay_s"
 
 
 @pytest.mark.parametrize("mutate,key", [
