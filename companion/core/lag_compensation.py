@@ -130,6 +130,28 @@ def body_z_xy(q) -> tuple[float, float]:
     return 2.0 * (x * z + w * y), 2.0 * (y * z - w * x)
 
 
+def _bank_step(bank, models, ux: float, uy: float, mx: float, my: float) -> None:
+    """One step of an output-error bank (``bank``: a :class:`LagIdentifier` or
+    :class:`DelayIdentifier`): model ``i`` follows its input ``(cx, cy)`` by ``alpha`` (``models``:
+    ``(alpha, cx, cy)`` per model), its error against the measurement ``(mx, my)`` weighted into
+    ``bank._err``; the lag-free model's (``(ux, uy)`` itself) into ``bank._e0``."""
+    yx, yy, err = bank._yx, bank._yy, bank._err
+    lam = bank._forget
+    keep = 1.0 - lam
+    if yx[0] != yx[0]:                          # first sample: the models start at the measurement
+        for i in range(N_CANDIDATES):
+            yx[i], yy[i] = mx, my
+    for i, (a, cx, cy) in enumerate(models):
+        xi = yx[i] + a * (cx - yx[i])
+        yi = yy[i] + a * (cy - yy[i])
+        yx[i], yy[i] = xi, yi
+        dx, dy = xi - mx, yi - my
+        err[i] = lam * err[i] + keep * (dx * dx + dy * dy)
+    dx, dy = ux - mx, uy - my
+    bank._e0 = lam * bank._e0 + keep * (dx * dx + dy * dy)
+    bank._weight = lam * bank._weight + keep
+
+
 class LagIdentifier:
     """Output-error identification of a first-order lag from commanded against measured tilt
     (module docstring, 1). ``update(u, y, dt_s)`` takes the commanded and measured tilt vectors
@@ -170,21 +192,7 @@ class LagIdentifier:
         mx, my = y
         if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(mx) and math.isfinite(my)):
             return self.tau_s
-        yx, yy, err = self._yx, self._yy, self._err
-        lam = self._forget
-        keep = 1.0 - lam
-        if yx[0] != yx[0]:                      # first sample: the models start at the measurement
-            for i in range(N_CANDIDATES):
-                yx[i], yy[i] = mx, my
-        for i, a in enumerate(self._alpha):
-            xi = yx[i] + a * (ux - yx[i])
-            yi = yy[i] + a * (uy - yy[i])
-            yx[i], yy[i] = xi, yi
-            dx, dy = xi - mx, yi - my
-            err[i] = lam * err[i] + keep * (dx * dx + dy * dy)
-        dx, dy = ux - mx, uy - my
-        self._e0 = lam * self._e0 + keep * (dx * dx + dy * dy)
-        self._weight = lam * self._weight + keep
+        _bank_step(self, [(a, ux, uy) for a in self._alpha], ux, uy, mx, my)
         if self._weight > 0.5:                  # half a window of data at least
             self._estimate(dt_s)
         return self.tau_s
@@ -263,23 +271,9 @@ class DelayIdentifier:
         if n > keep_n:
             del buf[:n - keep_n]
             n = keep_n
-        yx, yy, err = self._yx, self._yy, self._err
-        lam = self._forget
-        keep = 1.0 - lam
         a = self._alpha
-        if yx[0] != yx[0]:
-            for i in range(N_CANDIDATES):
-                yx[i], yy[i] = mx, my
-        for i, k in enumerate(self._lag_steps):
-            cx, cy = buf[-1 - k] if k < n else buf[0]
-            xi = yx[i] + a * (cx - yx[i])
-            yi = yy[i] + a * (cy - yy[i])
-            yx[i], yy[i] = xi, yi
-            dx, dy = xi - mx, yi - my
-            err[i] = lam * err[i] + keep * (dx * dx + dy * dy)
-        dx, dy = ux - mx, uy - my
-        self._e0 = lam * self._e0 + keep * (dx * dx + dy * dy)
-        self._weight = lam * self._weight + keep
+        _bank_step(self, [(a, *(buf[-1 - k] if k < n else buf[0])) for k in self._lag_steps],
+                   ux, uy, mx, my)
         if self._weight > 0.5 and n == keep_n:
             self._estimate(dt_s)
         return self.delay_s
