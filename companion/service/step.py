@@ -246,7 +246,7 @@ class ControlStep:
                 v = _plus(v, blend_r)
             cmd = loop.update(ref.p, ref.v, ref.a, ref.yaw, p, v, dt_s, accel_offset=offset)
         else:
-            if lag.identify and math.isfinite(ref.t):   # the autopilot follows the stream: identify
+            if (lag.identify or lag.identify_delay) and math.isfinite(ref.t):   # identify
                 lag.observe(sp.unit4(q), dt_s)
             # the prediction on the telemetry as it is (its measured acceleration is the
             # velocity's derivative); the blend's residual added to the predicted velocity
