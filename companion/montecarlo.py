@@ -29,6 +29,15 @@ gain file):
   Drawn last in each condition; without the key nothing is drawn (the sets of the spread without
   it are the same as before it existed).
 
+The outer-loop options (:func:`outer_loop_spec`, ``evaluate(..., outer_loop=...)``): the force
+observer and the lag compensation of the flight service (configs/companion.yaml ``outer_loop``,
+read through the service's settings loader), as plain data so that a worker builds them fresh for
+each run; ``simulate(force_observer=..., lag_compensation=...)`` runs them in the position step.
+The velocity blend is not simulated: the simulator has no estimator, its telemetry velocity is
+the exact rate of its position (both through the same delay line), so the blend's residual, the
+low-passed position rate less the velocity, is about zero there; on the plant it corrects the
+estimator's velocity, which no condition here holds (docs/tuning.md).
+
 The cost of a gain set on a condition (:func:`evaluate`): eq. 22's IAE summed over the axes
 (m s) plus ``effort_weight`` times the control effort ``integral |u|^2 dt`` of the position
 controller's output ``u`` (the wanted acceleration less the feed-forward and the injected noise,
@@ -39,6 +48,7 @@ from __future__ import annotations
 import math
 import os
 import socket
+from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
@@ -154,10 +164,61 @@ def control_effort(result) -> float:
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(result.t)))
 
 
+#: the outer-loop options the simulator runs (the velocity blend is not among them: module docstring)
+SIMULATED_OPTIONS = ("force_observer", "lag_compensation")
+
+
+def outer_loop_spec(mode: str, settings_path=None) -> dict | None:
+    """The outer-loop options as plain data for :func:`evaluate`: ``mode`` "off" -> None (the
+    paper's loop); "shipped" -> ``{"force_observer": {...} | None, "lag_compensation": {...} |
+    None, "velocity_blend": bool, "settings": path}`` from configs/companion.yaml (or
+    ``settings_path``) as the flight service reads it (``companion.service.settings``: the same
+    checks, the same values; an option switched off there is None here). ``velocity_blend`` says
+    whether the service flies it; the simulator does not run it (module docstring)."""
+    if mode == "off":
+        return None
+    if mode != "shipped":
+        raise ValueError(f"outer_loop: 'shipped' or 'off', not {mode!r}")
+    from companion.service import settings as st
+
+    path = st.DEFAULT_PATH if settings_path is None else settings_path
+    data = st.load(path)
+    fo = st.force_observer(data)
+    lag = st.lag_compensation(data, file=str(path))       # checked: ConfigError if out of order
+    lc = None
+    if lag is not None:
+        lc = {k: v for k, v in data["outer_loop"]["lag_compensation"].items() if k != "enabled"}
+    try:            # the repository's file by its relative name (a study's digest must not
+        name = Path(path).resolve().relative_to(st.CONFIG_DIR.resolve().parent).as_posix()
+    except ValueError:          # hold a worktree's or a machine's directory)
+        name = str(path)
+    return {"force_observer": fo.as_dict() if fo is not None else None, "lag_compensation": lc,
+            "velocity_blend": st.velocity_blend(data) is not None, "settings": name}
+
+
+def outer_loop_objects(spec: Mapping[str, Any] | None) -> dict:
+    """``simulate``'s keyword arguments for an :func:`outer_loop_spec` (fresh objects: the lag
+    compensation keeps state)."""
+    if not spec:
+        return {}
+    from companion.core.force_observer import ForceObserverConfig
+    from companion.core.lag_compensation import LagCompensation
+
+    out = {}
+    if spec.get("force_observer") is not None:
+        out["force_observer"] = ForceObserverConfig(**spec["force_observer"])
+    if spec.get("lag_compensation") is not None:
+        lc = dict(spec["lag_compensation"])
+        out["lag_compensation"] = LagCompensation(lc.pop("attitude_tau_s"), **lc)
+    return out
+
+
 def evaluate(condition: Mapping[str, Any], position: Mapping[str, Any], attitude: Mapping[str, Any],
-             loop: Mapping[str, Any], effort_weight: float = EFFORT_WEIGHT) -> dict:
+             loop: Mapping[str, Any], effort_weight: float = EFFORT_WEIGHT,
+             outer_loop: Mapping[str, Any] | None = None) -> dict:
     """The cost of one gain set (position and attitude controller specs, loop settings) on one
-    condition: ``{"cost", "iae", "effort", "itae", "diverged", "index", "worker"}``."""
+    condition: ``{"cost", "iae", "effort", "itae", "diverged", "index", "worker"}``.
+    ``outer_loop``: an :func:`outer_loop_spec` (None: no options, the paper's loop)."""
     from companion.core import simulate as sim
     from companion.core import trajectories
     from companion.core.vehicle import VehicleParams
@@ -170,7 +231,8 @@ def evaluate(condition: Mapping[str, Any], position: Mapping[str, Any], attitude
                          duration_s=condition["duration_s"], rate_pos_hz=condition["rate_pos_hz"],
                          seed=int(condition["seed"]), loop=loop,
                          latency_s=float(condition.get("latency_s", 0.0)),
-                         attitude_lag_s=float(condition.get("attitude_lag_s", 0.0)))
+                         attitude_lag_s=float(condition.get("attitude_lag_s", 0.0)),
+                         **outer_loop_objects(outer_loop))
     except sim.SimulationDiverged as e:
         return {**out, "cost": DIVERGED_COST, "iae": math.nan, "effort": math.nan,
                 "itae": math.nan, "diverged": f"at {e.t_s:.2f} s: {e.reason}"}

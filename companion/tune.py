@@ -128,6 +128,12 @@ TRAINING = {
 #: simulator's own (Table 2)
 SPREAD = {"paper": montecarlo.DEFAULT_SPREAD, "z410": montecarlo.PLANT_SPREAD}
 
+#: the outer-loop options each vehicle is tuned with (``--outer-loop``): the Z410 flies with the
+#: flight service's options as configs/companion.yaml ships them (force observer, lag
+#: compensation; montecarlo.outer_loop_spec), so it is tuned with them; the paper's vehicle is the
+#: paper's loop (Table 2), without them
+OUTER_LOOP = {"paper": "off", "z410": "shipped"}
+
 #: how the FOPID (and the PID) alone are designed, per vehicle (see docs/tuning.md)
 DESIGN = {"paper": "frequency", "z410": "optuna"}
 
@@ -322,6 +328,7 @@ class Search:
     mc: dict = field(default_factory=dict)          # how the conditions were drawn (recorded)
     incumbent: bool = True      # enqueue the shipped gains (configs/gains/) as each stage's trial 0
     stage_trials: dict = field(default_factory=dict)   # a stage's own budget (else ``trials``)
+    outer_loop: dict | None = None  # montecarlo.outer_loop_spec (None: the options off)
 
 
 def gain_space(att: dict, fractional: bool) -> tuple[list[Param], dict]:
@@ -368,23 +375,25 @@ def _sampler(kind: str, seed: int, batch: int):
 
 
 def submit_set(client, conditions: list, position: dict, attitude: dict, loop: dict,
-               effort_weight: float, priority: int = 0) -> list:
+               effort_weight: float, priority: int = 0, outer_loop: dict | None = None) -> list:
     """One gain set on every condition, submitted: the futures of :func:`montecarlo.evaluate`.
     The search (:func:`run_stage`, per trial) and the held-out check (:func:`evaluate_on_set`)
     both cost a gain set with this and :func:`_summarise`: one cost function. ``conditions``:
     the condition mappings or their futures (``client.scatter``); ``priority``: Dask's (higher
-    first), so that the oldest trial in flight is finished first."""
+    first), so that the oldest trial in flight is finished first. ``outer_loop``: the
+    outer-loop options simulated (:func:`companion.montecarlo.outer_loop_spec`; None: off)."""
     return [client.submit(montecarlo.evaluate, c, position, attitude, loop, effort_weight,
-                          pure=False, priority=priority) for c in conditions]
+                          outer_loop, pure=False, priority=priority) for c in conditions]
 
 
 def evaluate_on_set(client, conditions: list, position: dict, attitude: dict, loop: dict,
-                    effort_weight: float, bar=None) -> dict:
+                    effort_weight: float, bar=None, outer_loop: dict | None = None) -> dict:
     """One gain set on every condition, in parallel: the mean cost, IAE, effort and ITAE, how
     many runs diverged, and which workers evaluated."""
     from distributed import as_completed
 
-    futures = submit_set(client, conditions, position, attitude, loop, effort_weight)
+    futures = submit_set(client, conditions, position, attitude, loop, effort_weight,
+                         outer_loop=outer_loop)
     return _summarise(_collect(futures, as_completed, bar))
 
 
@@ -443,6 +452,8 @@ def run_stage(search: Search, stage: str, space: list[Param], x0: dict, make_spe
            "batch": search.batch}
     if incumbent:
         key["incumbent"] = incumbent
+    if search.outer_loop is not None:
+        key["outer_loop"] = search.outer_loop
     name = f"{search.study_prefix or search.vehicle_name}-{stage}-{_digest(key)}"
     study = optuna.create_study(study_name=name, storage=search.storage, direction="minimize",
                                 sampler=_sampler(search.sampler, search.seed, search.batch),
@@ -452,7 +463,8 @@ def run_stage(search: Search, stage: str, space: list[Param], x0: dict, make_spe
                                           "mc": search.mc, "fixed": fixed,
                                           "effort_weight": search.effort_weight,
                                           "sampler": search.sampler, "seed": search.seed,
-                                          "batch": search.batch})
+                                          "batch": search.batch,
+                                          "outer_loop": _outer_loop_record(search.outer_loop)})
         study.set_user_attr("conditions", search.conditions)
 
     def complete():
@@ -482,7 +494,7 @@ def run_stage(search: Search, stage: str, space: list[Param], x0: dict, make_spe
         # the sampler sees every trial told so far and the ones in flight (constant liar)
         tr = study.ask(dists)
         fs = submit_set(search.client, conds, make_spec(tr.params), search.attitude, search.loop,
-                        search.effort_weight, priority=-tr.number)
+                        search.effort_weight, priority=-tr.number, outer_loop=search.outer_loop)
         flight[tr.number] = (tr, fs)
         results[tr.number] = []
         order.append(tr.number)
@@ -544,6 +556,25 @@ def run_stage(search: Search, stage: str, space: list[Param], x0: dict, make_spe
     return found
 
 
+def _outer_loop_record(spec: dict | None) -> dict:
+    """What a study and a gain file record of the outer-loop options simulated."""
+    if spec is None:
+        return {"mode": "off"}
+    return {"mode": "shipped", "settings": spec["settings"],
+            "simulated": {k: spec[k] for k in montecarlo.SIMULATED_OPTIONS},
+            "velocity_blend": ("on in the service, not simulated (no estimator)"
+                               if spec["velocity_blend"] else "off")}
+
+
+def _outer_loop_line(spec: dict | None) -> str:
+    if spec is None:
+        return "off (the paper's loop: no force observer, no lag compensation, no velocity blend)"
+    on = [k.replace("_", " ") for k in montecarlo.SIMULATED_OPTIONS if spec[k] is not None]
+    return (f"shipped ({spec['settings']} outer_loop): {', '.join(on) or 'none'} simulated"
+            + ("; the velocity blend, on in the service, is not (no estimator in the simulator)"
+               if spec["velocity_blend"] else ""))
+
+
 def shipped_params(vehicle_name: str, name: str, space: list[Param], search: Search) -> dict | None:
     """The searched parameters of the shipped ``configs/gains/[<vehicle>-]<name>.yaml`` (the
     incumbent a search starts from), or None when there is none, it is another controller type,
@@ -597,6 +628,7 @@ def tune(vehicle_name: str, design: str, search_args: dict, log=print) -> dict:
         log(f"    condition {c['index']}: seed {c['seed']}, {c['duration_s']:g} s, "
             + ", ".join(f"{k} {v:.3g}" for k, v in c["draw"].items()))
     search = Search(vehicle_name, conds, att, loop, log=log, mc=mc, **search_args)
+    log(f"    outer-loop options: {_outer_loop_line(search.outer_loop)}")
     ulim = POS_OUTPUT_LIMIT[vehicle_name]
     prov = {}
 
@@ -621,12 +653,14 @@ def tune(vehicle_name: str, design: str, search_args: dict, log=print) -> dict:
         log("[3] FOPID alone, frequency-domain design:")
         fopid = fopid_spec(*frequency_design(att, vehicle.motor_tau_s, 100.0, True, log), ulim)
         log(f"    {fopid}")
-        fopid_runs = submit_set(search.client, conds, fopid, att, loop, search.effort_weight)
+        fopid_runs = submit_set(search.client, conds, fopid, att, loop, search.effort_weight,
+                                outer_loop=search.outer_loop)
         log("[4] PID, the same specs with lambda = mu = 1:")
         kp, ki, kd, _, _ = frequency_design(att, vehicle.motor_tau_s, 100.0, False, log)
         pid = pid_spec(kp, ki, kd, ulim)
         log(f"    {pid}")
-        pid_runs = submit_set(search.client, conds, pid, att, loop, search.effort_weight)
+        pid_runs = submit_set(search.client, conds, pid, att, loop, search.effort_weight,
+                              outer_loop=search.outer_loop)
         prov["fopid"] = measured("fopid", fopid_runs)
         prov["pid"] = measured("pid", pid_runs)
     else:
@@ -656,7 +690,7 @@ def tune(vehicle_name: str, design: str, search_args: dict, log=print) -> dict:
     return {"attitude": att, "attitude_why": why, "pid": pid, "fopid": fopid, "fopid-splane": fs,
             "provenance": prov, "design": design, "mc": mc, "sampler": search.sampler,
             "seed": search.seed, "batch": search.batch, "effort_weight": search.effort_weight,
-            "seconds": time.perf_counter() - t0}
+            "outer_loop": search.outer_loop, "seconds": time.perf_counter() - t0}
 
 
 def _provenance_lines(found: dict, name: str, argv: list[str]) -> list[str]:
@@ -682,6 +716,7 @@ def _provenance_lines(found: dict, name: str, argv: list[str]) -> list[str]:
     each = f"{mc['duration_s']:g} s each" if mc["duration_s"] else "their full length"
     lines.append(f"# Monte-Carlo set: mc-seed {mc['mc_seed']}, {mc['n']} conditions on the training "
                  f"runs, {each}; spread {json.dumps(mc['spread'])}")
+    lines.append(f"# Outer-loop options: {_outer_loop_line(found.get('outer_loop'))}")
     lines.append(f"# Cost: mean over the set of IAE + {found['effort_weight']:g} x integral |u|^2 dt "
                  f"= {p['cost']:.4f} (IAE {p['iae']:.4f} m s, effort {p['effort']:.2f} m^2/s^3, "
                  f"{p['diverged']} diverged)")
@@ -729,8 +764,10 @@ def write(vehicle_name: str, found: dict, argv: list[str], out_dir: Path) -> lis
 # ------------------------------------------------------------------------------------------------
 
 def evaluate_files(vehicle_name: str, names: list[str], client, n: int, mc_seed: int,
-                   duration_s: float | None, effort_weight: float, progress: bool, log=print) -> list[dict]:
-    """Each gain file (preset or path) on one Monte-Carlo set of the vehicle."""
+                   duration_s: float | None, effort_weight: float, progress: bool, log=print,
+                   outer_loop: dict | None = None) -> list[dict]:
+    """Each gain file (preset or path) on one Monte-Carlo set of the vehicle, with the outer-loop
+    options ``outer_loop`` (:func:`companion.montecarlo.outer_loop_spec`; None: off)."""
     conds, _ = mc_set(vehicle_name, n, mc_seed, duration_s)
     vehicle = config.load_vehicle(config.resolve_preset("vehicles", vehicle_name))
     rows = []
@@ -741,7 +778,7 @@ def evaluate_files(vehicle_name: str, names: list[str], client, n: int, mc_seed:
         bar = _bar(len(conds), Path(str(name)).stem, progress)
         try:
             s = evaluate_on_set(client, conds, g["position"], g["attitude"], g["loop"],
-                                effort_weight, bar)
+                                effort_weight, bar, outer_loop=outer_loop)
         finally:
             bar.close()
         rows.append({"gains": str(name), **s})
@@ -749,6 +786,7 @@ def evaluate_files(vehicle_name: str, names: list[str], client, n: int, mc_seed:
     each = f"{duration_s:g} s each" if duration_s else "the training runs' full length"
     log(f"{vehicle_name}: {n} Monte-Carlo conditions, mc-seed {mc_seed}, {each}; "
         f"cost = IAE + {effort_weight:g} x effort")
+    log(f"outer-loop options: {_outer_loop_line(outer_loop)}")
     log(f"{'gains':<40}{'cost':>11}{'IAE':>11}{'effort':>10}{'diverged':>10}{'/ first':>9}")
     for r in rows:
         log(f"{r['gains']:<40}{r['cost']:>11.3f}{r['iae']:>11.3f}{r['effort']:>10.1f}"
@@ -895,6 +933,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a running Dask scheduler [a local cluster]")
     ap.add_argument("--workers", type=_count, default=None,
                     help="local cluster: worker processes [one per core]")
+    ap.add_argument("--outer-loop", choices=("shipped", "off"), default=None,
+                    help="the flight service's outer-loop options in the simulations (tuning and "
+                         "--evaluate): shipped = configs/companion.yaml's outer_loop (force "
+                         "observer, lag compensation; the velocity blend is not simulated), off = "
+                         "the paper's loop [z410: shipped, paper: off]")
     ap.add_argument("--no-incumbent", action="store_true",
                     help="do not enqueue the shipped gains (configs/gains/) as each search's "
                          "first trial")
@@ -938,12 +981,18 @@ def main(argv=None) -> int:
     design = args.design or DESIGN[args.vehicle]
     if args.conditions is None:
         args.conditions = CONDITIONS_BY_VEHICLE[args.vehicle]
+    from companion.config import ConfigError
+    try:
+        outer_loop = montecarlo.outer_loop_spec(args.outer_loop or OUTER_LOOP[args.vehicle])
+    except ConfigError as e:
+        print(f"companion tune: {e}", file=sys.stderr)
+        return 2
     search_args = {"storage": args.storage, "sampler": args.sampler, "seed": args.seed,
                    "trials": args.trials, "batch": args.batch, "effort_weight": args.effort_weight,
                    "study_prefix": args.study, "progress": not args.no_progress,
                    "conditions": args.conditions, "mc_seed": args.mc_seed,
                    "duration_s": args.duration, "incumbent": not args.no_incumbent,
-                   "stage_trials": args.stage_trials}
+                   "stage_trials": args.stage_trials, "outer_loop": outer_loop}
     log = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
     if args.bench:
         if args.scheduler:
@@ -959,9 +1008,11 @@ def main(argv=None) -> int:
         if args.evaluate:
             names = [n.strip() for n in args.evaluate.split(",") if n.strip()]
             rows = evaluate_files(args.vehicle, names, c, args.conditions, args.mc_seed,
-                                  args.duration, args.effort_weight, not args.no_progress, log=log)
+                                  args.duration, args.effort_weight, not args.no_progress, log=log,
+                                  outer_loop=outer_loop)
             if args.json:
                 print(json.dumps({"vehicle": args.vehicle, "mc_seed": args.mc_seed,
+                                  "outer_loop": _outer_loop_record(outer_loop),
                                   "conditions": args.conditions, "results": rows}))
             return 0
         found = tune(args.vehicle, design, dict(search_args, client=c), log=log)
