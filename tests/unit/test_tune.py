@@ -163,3 +163,79 @@ def test_the_search_bounds_keep_the_orders_in_0_2_and_the_gains_positive():
     assert [(p.name, p.lo, p.hi) for p in sp] == [("k1", 0.01, 100.0), ("k2", 0.01, 100.0),
                                                    ("ks", 0.3, 15.0)]
     assert all(p.lo <= sx0[p.name] <= p.hi for p in sp)
+
+
+# ------------------------------------------------------------------------------------------------
+# The outer-loop options the tuning simulates (--outer-loop; montecarlo.outer_loop_spec)
+# ------------------------------------------------------------------------------------------------
+
+def test_the_shipped_outer_loop_options_are_the_flight_services_and_reach_simulate(monkeypatch):
+    from companion import montecarlo as mc
+    from companion.core import simulate as sim
+    from companion.core.force_observer import ForceObserverConfig
+    from companion.core.lag_compensation import LagCompensation
+    from companion.service import settings as st
+
+    data = st.load()
+    spec = mc.outer_loop_spec("shipped")
+    # THEN the options are configs/companion.yaml's, as the flight service's loader reads them
+    assert spec["settings"] == "configs/companion.yaml"
+    assert spec["force_observer"] == st.force_observer(data).as_dict()
+    want_lag = st.lag_compensation(data)
+    built = mc.outer_loop_objects(spec)
+    assert isinstance(built["force_observer"], ForceObserverConfig)
+    assert isinstance(built["lag_compensation"], LagCompensation)
+    assert vars(built["lag_compensation"]).keys() == vars(want_lag).keys()
+    for k, v in vars(want_lag).items():
+        if isinstance(v, (int, float, bool, str)):
+            assert getattr(built["lag_compensation"], k) == v, k
+    assert built["lag_compensation"].tau_s == data["outer_loop"]["lag_compensation"]["attitude_tau_s"]
+    assert spec["velocity_blend"] is (st.velocity_blend(data) is not None)
+    # AND "off" is the paper's loop: nothing passed
+    assert mc.outer_loop_spec("off") is None and mc.outer_loop_objects(None) == {}
+    with pytest.raises(ValueError):
+        mc.outer_loop_spec("on")
+    # WHEN one condition is costed with the options (a spy on simulate)
+    seen = []
+    real = sim.simulate
+
+    def spy(*a, **kw):
+        seen.append(kw)
+        return real(*a, **kw)
+
+    monkeypatch.setattr(sim, "simulate", spy)
+    cond = tune.mc_set("z410", 1, 7, 3.0)[0][0]
+    g = config.load_gains("z410-fopid-splane")
+    on = mc.evaluate(cond, g["position"], g["attitude"], g["loop"], outer_loop=spec)
+    off = mc.evaluate(cond, g["position"], g["attitude"], g["loop"])
+    # THEN simulate got a fresh observer config and lag compensation with the shipped values
+    assert seen[0]["force_observer"].as_dict() == spec["force_observer"]
+    assert seen[0]["lag_compensation"].tau_s == want_lag.tau_s
+    assert seen[0]["lag_compensation"].predict_on == want_lag.predict_on
+    assert seen[0]["lag_compensation"].lead_on == want_lag.lead_on
+    # AND none without them
+    assert seen[1].get("force_observer") is None and seen[1].get("lag_compensation") is None
+    # AND they change the cost (the loop that flies is another loop)
+    assert on["diverged"] is None and off["diverged"] is None
+    assert on["cost"] != off["cost"]
+    # AND the cost is that of simulate run directly with the service's own objects
+    monkeypatch.setattr(sim, "simulate", real)
+    direct = mc.evaluate(cond, g["position"], g["attitude"], g["loop"], outer_loop=spec)
+    assert direct["cost"] == on["cost"]
+
+
+def test_the_z410_is_tuned_with_the_shipped_options_and_the_paper_vehicle_without(monkeypatch):
+    # the vehicle's default (--outer-loop absent) and what the study's name depends on
+    assert tune.OUTER_LOOP == {"paper": "off", "z410": "shipped"}
+    ap = tune.build_parser()
+    assert ap.parse_args(["--vehicle", "z410"]).outer_loop is None
+    assert ap.parse_args(["--outer-loop", "off"]).outer_loop == "off"
+    with pytest.raises(SystemExit):
+        ap.parse_args(["--outer-loop", "on"])
+    from companion import montecarlo as mc
+
+    rec = tune._outer_loop_record(mc.outer_loop_spec("shipped"))
+    assert rec["mode"] == "shipped" and rec["simulated"]["force_observer"] is not None
+    assert "not simulated" in rec["velocity_blend"]
+    assert tune._outer_loop_record(None) == {"mode": "off"}
+    assert tune._outer_loop_line(None).startswith("off")

@@ -71,6 +71,9 @@ def test_a_two_worker_cluster_tunes_a_stored_resumable_study_and_writes_its_prov
     assert "Budget: 4 trials x 2 Monte-Carlo conditions" in text
     assert re.search(r"Cost: .* = %.4f " % best.value, text)
     assert datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d") in text
+    # AND the paper vehicle is tuned on the paper's loop, the outer-loop options off, and says so
+    assert study.user_attrs["companion"]["outer_loop"] == {"mode": "off"}
+    assert "# Outer-loop options: off" in text
     # WHEN the same command is run again with a larger budget
     first = [(t.number, t.params, t.value) for t in done]
     assert tune.main(_args(addr, storage, 6)) == 0
@@ -126,7 +129,13 @@ def test_the_search_starts_from_the_shipped_gains_and_costs_them_as_the_held_out
         assert first.value == held[name], stage
         # AND the best of the study is at most that
         assert study.best_value <= first.value
+        # AND the study simulated the flight service's outer-loop options (configs/companion.yaml)
+        ol = study.user_attrs["companion"]["outer_loop"]
+        assert ol["mode"] == "shipped" and ol["settings"] == "configs/companion.yaml", stage
+        assert ol["simulated"]["force_observer"] and ol["simulated"]["lag_compensation"], stage
     # AND the written file says what the shipped gains cost in the search
     text = (tmp_path / "gains" / "z410-fopid-splane.yaml").read_text(encoding="utf-8")
+    assert "# Outer-loop options: shipped (configs/companion.yaml outer_loop): force observer, " \
+           "lag compensation simulated" in text
     assert re.search(r"# Trial #0 was the S-plane term shipped before this run, on this FOPID, "
                      r"cost %.4f" % held["z410-fopid-splane"], text)
