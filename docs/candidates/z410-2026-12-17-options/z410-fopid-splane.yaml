@@ -1,0 +1,34 @@
+# z410-fopid-splane: gains for the 'z410' vehicle, written by companion tune
+# Written 2026-12-17 21:04 UTC by: companion tune --vehicle z410 --workers 2 --trials 12 --stage-trials pid=1,splane=12 --conditions 6 --storage sqlite:////tmp/tune2/z410-options.sqlite3 --no-progress --out docs/candidates/z410-2026-12-17-options
+# Optimiser: Optuna 5.1.0, tpe sampler (seed 0, 4 trials in flight); study 'z410-splane-45301173e5' in sqlite:////tmp/tune2/z410-options.sqlite3
+# Budget: 12 trials x 6 Monte-Carlo conditions; best trial #3
+# Trial #0 was the S-plane term shipped before this run, on this FOPID, cost 6.1593
+# Monte-Carlo set: mc-seed 1, 6 conditions on the training runs, their full length; spread {"mass_factor": [0.8, 1.2], "drag_factor": [0.5, 2.0], "inertia_factor": [0.8, 1.25], "motor_tau_add_s": [0.0, 0.03], "rate_pos_hz": [100.0], "latency_s": [0.0, 0.04], "wind_n": [0.0, 3.0], "wind_start_s": [0.0, 10.0], "attitude_lag_s": [0.1, 0.3]}
+# Outer-loop options: shipped (configs/companion.yaml outer_loop): force observer, lag compensation simulated; the velocity blend, on in the service, is not (no estimator in the simulator)
+# Cost: mean over the set of IAE + 0.02 x integral |u|^2 dt = 4.3566 (IAE 2.6967 m s, effort 82.99 m^2/s^3, 0 diverged)
+# (docs/tuning.md). Attitude: the same integer PID in all three files, omega_a = 6.25 rad/s (PX4 MC_ROLL_P 6.5, motor lag 0.04 s); authority at half thrust [225.03, 204.905, 12.097] rad/s^2.
+# Position: exactly the FOPID gains of fopid.yaml plus the S-plane term (eq. 18), k1, k2, ks found with the FOPID frozen.
+# Training run (not the test scenario): {'trajectory': {'kind': 'spiral', 'frame': 'paper', 'center_m': [0.0, 0.0], 'radius_m': 3.0, 'omega_rad_s': 0.7, 'z0_m': 3.0, 'climb_rate_m_s': 0.2, 'phase_deg': 90.0, 'duration_s': 30.0, 'yaw': 'constant', 'yaw_deg': 0.0, 'ramp_s': 2.0}, 'disturbance': 'paper', 'seed': 101}
+# Training run (not the test scenario): {'trajectory': {'kind': 'spiral', 'frame': 'paper', 'center_m': [0.0, 0.0], 'radius_m': 7.0, 'omega_rad_s': -0.4, 'z0_m': 4.0, 'climb_rate_m_s': 0.1, 'phase_deg': -30.0, 'duration_s': 30.0, 'yaw': 'constant', 'yaw_deg': 0.0, 'ramp_s': 2.0}, 'disturbance': 'constant-wind', 'seed': 102}
+# Training run (not the test scenario): {'trajectory': {'kind': 'spiral', 'frame': 'paper', 'center_m': [0.0, 0.0], 'radius_m': 4.0, 'omega_rad_s': 0.6, 'z0_m': 2.5, 'climb_rate_m_s': 0.15, 'phase_deg': 45.0, 'duration_s': 30.0, 'yaw': 'constant', 'yaw_deg': 0.0, 'ramp_s': 2.0}, 'disturbance': 'none', 'seed': 103}
+# Loop: PX4 defaults (MPC_THR_MIN 0.12, MC_*RATE_MAX, MC_YAW_WEIGHT 0.4, PX4's thrust projection); tilt 35 deg: T/W 2.62 keeps 2.1 g of vertical thrust there, and the 5 m spiral needs 7 deg.
+notes: 'companion tune --vehicle z410: fopid-splane (docs/tuning.md)'
+position: {type: fopid-splane, kp: 0.9649, ki: 0.2275, kd: 3.26, lam: 0.795, mu: 0.715,
+  operator: gl, memory: 200, derivative: rate, integral_limit: 5.0, output_limit: 8.0,
+  k1: 1.512, k2: 0.495, ks: 2.002}
+attitude:
+  type: pid
+  kp: 39.06
+  ki: 4.883
+  kd: 12.5
+  integral_limit: [40.5, 36.88, 2.178]
+  output_limit: [202.5, 184.4, 10.89]
+loop:
+  tilt_max_deg: 35.0
+  thrust_min_norm: 0.12
+  thrust_max_norm: 1.0
+  rate_max_deg_s: [220.0, 220.0, 200.0]
+  feedforward: true
+  thrust_projection: planned
+  yaw_weight: 0.4
+rates: {rate_pos_hz: 100.0, rate_att_hz: 500.0}
