@@ -106,9 +106,12 @@ def test_the_search_starts_from_the_shipped_gains_and_costs_them_as_the_held_out
     addr = two_workers.scheduler_address
     common = ["--vehicle", "z410", "--conditions", "2", "--duration", "2", "--scheduler", addr,
               "--no-progress"]
-    # WHEN the Z410 is tuned (FOPID, PID and S-plane term all searched) with a tiny budget
-    assert tune.main(common + ["--trials", "2", "--batch", "2", "--storage", storage,
-                               "--out", str(tmp_path / "gains")]) == 0
+    # WHEN the Z410 is tuned (the three studies, PID and S-plane term searched) with a tiny budget
+    # (the FOPID study kept to its trial 0, the shipped FOPID, so that the S-plane study's trial 0
+    # is the shipped file itself: with the outer-loop options on, the FOPID study's start point
+    # beats the shipped FOPID on these 2 s runs and the S-plane term would be tried on it)
+    assert tune.main(common + ["--trials", "2", "--stage-trials", "fopid=1", "--batch", "2",
+                               "--storage", storage, "--out", str(tmp_path / "gains")]) == 0
     # AND the shipped gain files are costed by the held-out check on the same Monte-Carlo set
     capsys.readouterr()
     assert tune.main(common + ["--evaluate", "z410-pid,z410-fopid,z410-fopid-splane",
