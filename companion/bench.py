@@ -157,7 +157,9 @@ def time_calls(fn: Callable[[], object], n: int, warmup: int = 100,
     The timer's own cost (about 0.1 us here) is included. ``between``: called untimed after each
     call (what another thread does in the process being imitated); ``freeze_gc``: every object
     alive before the timing moved to the collector's permanent generation, as ``companion fly``
-    does before its flight (:class:`companion.service.model.GcPauses`), and let go after.
+    does before its flight (:class:`companion.service.model.GcPauses`), and let go after (unless
+    the process had frozen its objects before: ``gc.unfreeze`` cannot tell the two freezes apart,
+    so the caller's stays, with the objects made since).
     """
     if n < 1:
         raise ValueError(f"n: at least 1, got {n}")
@@ -165,6 +167,7 @@ def time_calls(fn: Callable[[], object], n: int, warmup: int = 100,
         fn()
         if between is not None:
             between()
+    thaw = freeze_gc and gc.get_freeze_count() == 0
     if freeze_gc:
         gc.collect()
         gc.freeze()
@@ -178,7 +181,7 @@ def time_calls(fn: Callable[[], object], n: int, warmup: int = 100,
             if between is not None:
                 between()
     finally:
-        if freeze_gc:
+        if thaw:
             gc.unfreeze()
     return stats_us(us)
 

@@ -132,6 +132,14 @@ class _Corrupting:
     def set_thrust_limits(self, thrust_min_n, thrust_max_n):
         self.inner.set_thrust_limits(thrust_min_n, thrust_max_n)
 
+    @property
+    def thrust_min_n(self):           # (the step sets new limits only when they change)
+        return self.inner.thrust_min_n
+
+    @property
+    def thrust_max_n(self):
+        return self.inner.thrust_max_n
+
     def update(self, *a, **kw):
         self.n += 1
         cmd = self.inner.update(*a, **kw)

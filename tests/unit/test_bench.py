@@ -28,6 +28,7 @@ def test_time_calls_runs_between_untimed_and_lets_the_frozen_collector_go():
     # GIVEN a callable and a "between" each counting their calls, the collector not frozen
     import gc
     calls, between, frozen_then = [], [], []
+    gc.unfreeze()       # (a flight flown earlier in this worker's process froze its objects)
     assert gc.get_freeze_count() == 0
     # WHEN timed 20 times after 3 warm-up calls with the collector frozen
     r = bench.time_calls(lambda: calls.append(gc.get_freeze_count()), 20, warmup=3,
@@ -35,6 +36,19 @@ def test_time_calls_runs_between_untimed_and_lets_the_frozen_collector_go():
     # THEN "between" followed every call, the timed calls ran frozen, and the freeze is undone
     assert len(calls) == len(between) == 23 and r["n"] == 20
     assert all(c > 0 for c in calls[3:]) and gc.get_freeze_count() == 0
+
+
+def test_time_calls_leaves_a_freeze_made_before_it_in_place():
+    # GIVEN a process that froze its objects (as companion fly does)
+    import gc
+    gc.freeze()
+    try:
+        # WHEN a call is timed with the collector frozen
+        bench.time_calls(lambda: None, 5, warmup=0, freeze_gc=True)
+        # THEN the process's own freeze is still there
+        assert gc.get_freeze_count() > 0
+    finally:
+        gc.unfreeze()
 
 
 def test_the_queued_flight_step_leaves_its_rows_to_the_writer_part():
