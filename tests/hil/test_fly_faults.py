@@ -25,7 +25,12 @@ def _step_s(flight) -> float:
 
 
 def _plant_took_over(row) -> bool:
-    return any("offboard lost" in e for e in row["plant_events"])
+    """The vehicle left OFFBOARD for its own failsafe, or had already left it for the HOLD the
+    service asked for at the trajectory's end (END_HOLD: the command got through, its
+    acknowledgement and the heartbeats did not): either way it is not left in OFFBOARD without a
+    stream."""
+    return any("offboard lost" in e or "Offboard -> Hold (commanded)" in e
+               for e in row["plant_events"])
 
 
 def _fly(case, tmp_path):
