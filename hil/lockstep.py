@@ -278,17 +278,17 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
 
         k = -n_settle
         wait_max = int(round(MODE_WAIT_S / dt_c)) if n_settle > 0 else 0
-        waited, resettle = 0, False
+        waited, shown = 0, False
         i = -1                          # the control steps so far
         while k < n:
             i += 1
-            if k == 0 and waited < wait_max and not in_mode(last_hb):
-                waited += 1             # the mode not shown yet: hold on, then settle again
-                resettle = True
-                j = -1
+            # the service flies its transition (and fuses the hover thrust and the force
+            # observer) only once the heartbeat shows the offboard mode: the settle counts from then
+            shown = shown or wait_max == 0 or in_mode(last_hb)
+            if not shown and waited < wait_max:
+                waited += 1             # the mode not shown yet: hold the start point
+                j = -n_settle
             else:
-                if k == 0 and resettle:
-                    resettle, k = False, -n_settle
                 j = k
                 k += 1
             t = j * dt_c
@@ -320,10 +320,10 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
             # negative), then the trajectory; the metrics are of the trajectory only
             ref = (reference(t, lag is not None) if j >= 0 else
                    Reference(p0, zero, zero, yaw0, t, zero if lag is not None else None))
-            setp, _info = control.compute(snap, ref, hover.h, dt_c, age, observe=True)
+            setp, _info = control.compute(snap, ref, hover.h, dt_c, age, observe=shown)
             send(setp)
             # the hover-thrust estimate, as FlightService._update_hover fuses it while tracking
-            if cfg.hover_estimate and math.isfinite(snap.acc_up):
+            if shown and cfg.hover_estimate and math.isfinite(snap.acc_up):
                 r33 = float(quat.to_rotation_matrix(quat.qnormalize(snap.q))[2, 2])
                 thr_up = thr_filter.update(thr_lag.update(setp.thrust_norm * r33, dt_c), dt_c)
                 hover.update(thr_up, snap.acc_up, dt_c)
