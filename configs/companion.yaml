@@ -74,6 +74,19 @@ outer_loop:                 # options of the outer loop beyond the paper's law (
     enabled: true           # --velocity-blend on|off (on since issue 9)
     tau_s: 0.3              # below 1 / tau_s the position's rate, above it the telemetry velocity
     limit_m_s: 1.0          # largest correction (a position reset is a jump, not a rate)
+  delay_schedule:           # the law's bandwidth time-scaled by the identified round trip (companion/core/delay_schedule.py)
+    enabled: false          # --delay-schedule on|off
+    crossover_hz: 0.74      # the gains' crossover behind the attitude lag (the whirl's frequency)
+    delay_ref_s: 0.15       # the round trip the gains fly with as they are: k = 1 up to it
+    k_min: 0.5              # lowest time scale
+    k_rate: 0.3             # fastest change of k, per s
+    vertical: false         # scale the down axis too (its rule with thrust_tau_s)
+    attitude_tau_s: 0.25    # the lag-only fit's start (and the rule's lag until identified)
+    thrust_tau_s: 0.05      # the thrust's own lag (motors)
+    delay_max_s: 0.3        # the identified round trip's upper bound
+    identify_window_s: 5.0
+    delay_rate: 0.1         # s per s
+    min_excitation_deg: 1.0
 failsafe:
   position_max_age_s: 0.3   # stale telemetry: older than this -> level at hover thrust, then HOLD
   attitude_max_age_s: 0.2

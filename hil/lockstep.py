@@ -2,7 +2,7 @@
 
     python -m hil lockstep --scenario NAME|FILE --trajectory NAME [--seeds N | --seed K]
         [--rate-hz HZ] [--force-observer on|off] [--lag-compensation on|off]
-        [--velocity-blend on|off] [--inner-loop autopilot|companion] [--config FILE]
+        [--velocity-blend on|off] [--delay-schedule on|off] [--inner-loop autopilot|companion] [--config FILE]
         [--controller NAME] [--duration S] [--latency-ms MS] [--settle-s S] [--clock-ratio R]
         [--log-csv FILE] [--truth-csv FILE] [--speed] [--json]
 
@@ -88,6 +88,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--force-observer", choices=("on", "off"), default=None)
     p.add_argument("--lag-compensation", choices=("on", "off"), default=None)
     p.add_argument("--velocity-blend", choices=("on", "off"), default=None)
+    p.add_argument("--delay-schedule", choices=("on", "off"), default=None)
     p.add_argument("--inner-loop", choices=("autopilot", "companion"), default=None,
                    help="who closes the attitude loop [companion.yaml: inner_loop]")
     p.add_argument("--config", default=None, help="companion settings file [configs/companion.yaml]")
@@ -127,7 +128,8 @@ def _flight_args(a):
     for flag, value in (("--trajectory", a.trajectory), ("--rate-hz", a.rate_hz), ("--config", a.config),
                         ("--controller", a.controller), ("--force-observer", a.force_observer),
                         ("--lag-compensation", a.lag_compensation),
-                        ("--velocity-blend", a.velocity_blend), ("--inner-loop", a.inner_loop)):
+                        ("--velocity-blend", a.velocity_blend), ("--delay-schedule", a.delay_schedule),
+                        ("--inner-loop", a.inner_loop)):
         if value is not None:
             argv += [flag, str(value)]
     fly = cli_fly.add_parser(sub)
@@ -144,6 +146,14 @@ def _attitude_error_deg(q_cmd: np.ndarray, q_meas: np.ndarray) -> np.ndarray:
     a /= np.linalg.norm(a, axis=1, keepdims=True)
     b /= np.linalg.norm(b, axis=1, keepdims=True)
     return np.degrees(np.arccos(np.clip((a * b).sum(1), -1.0, 1.0)))
+
+
+def _schedule(settings):
+    """A :class:`~companion.core.delay_schedule.DelaySchedule` from its settings, or None."""
+    if settings is None:
+        return None
+    from companion.core.delay_schedule import DelaySchedule
+    return DelaySchedule(**settings)
 
 
 def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: float | None,
@@ -169,7 +179,8 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
     control = ControlStep(pr.loop_ctl, veh.mass_kg, veh.g, cfg.limits, inner_loop=cfg.inner_loop,
                           attitude_loop=pr.att_loop, lag=lag,
                           force_observer=observer.build(veh.g) if observer else None,
-                          velocity_blend=blend.build() if blend else None)
+                          velocity_blend=blend.build() if blend else None,
+                          delay_schedule=_schedule(cfg.delay_schedule))
     control.reset()
     plant = Plant(scenario, seed=seed, truth_csv=truth_csv)
     try:
@@ -370,7 +381,10 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
             "rate_hz": round(1.0 / dt_c, 6), "duration_s": round(float(ts[-1]), 6),
             "latency_ms": round(latency_s * 1e3, 6), "settle_s": round(n_settle * dt_c, 6),
             "force_observer": observer is not None, "lag_compensation": lag is not None,
-            "velocity_blend": blend is not None,
+            "velocity_blend": blend is not None, "delay_schedule": cfg.delay_schedule is not None,
+            "delay_schedule_end": ([round(x, 4) for x in (control.schedule.delay_s, control.schedule.identifier.tau_s,
+                                                           control.schedule.k, control.schedule.k_z)]
+                                   if control.schedule is not None else None),
             "hover_thrust_end": round(hover.h, 4), "mode_end": mode,
             # speed (CPU time, not wall: the load of a shared machine stretches wall time): the
             # simulated seconds per CPU second of the whole flight, and of the plant's side alone
@@ -484,9 +498,9 @@ def main(argv: list[str] | None = None) -> int:
     head = runs[0]
     out = {k: head[k] for k in ("scenario", "autopilot", "trajectory", "controller", "rate_hz",
                                 "duration_s", "latency_ms", "settle_s", "clock_ratio", "force_observer",
-                                "lag_compensation", "velocity_blend")}
+                                "lag_compensation", "velocity_blend", "delay_schedule")}
     keys = ("seed", "flew", "estimate", "truth", "estimate_now", "attitude_error_deg",
-            "hover_thrust_end", "mode_end", "command_retries", "mode_wait_s")
+            "hover_thrust_end", "mode_end", "command_retries", "mode_wait_s", "delay_schedule_end")
     out["runs"] = [{k: r[k] for k in keys + (("speed",) if a.speed else ())} for r in runs]
     if len(runs) > 1:
         out["median"] = medians(runs)

@@ -84,6 +84,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--velocity-blend", choices=("on", "off"), default=None,
                    help="make the error rate of the position's own rate below 1 / tau_s "
                         "[companion.yaml: outer_loop.velocity_blend.enabled]")
+    p.add_argument("--delay-schedule", choices=("on", "off"), default=None,
+                   help="time-scale the law's bandwidth by the link's identified round trip "
+                        "[companion.yaml: outer_loop.delay_schedule.enabled]")
     p.add_argument("--json", action="store_true",
                    help="the last line of stdout is the summary as one JSON object")
     p.add_argument("--attempt-marker", default=None, metavar="FILE",
@@ -242,7 +245,8 @@ def prepare(args) -> Prepared:
                               duration_s=args.duration, inner_loop=args.inner_loop,
                               rate_hz=args.rate_hz, file=setup.settings_file,
                               force_observer_override=getattr(args, "force_observer", None),
-                              velocity_blend_override=getattr(args, "velocity_blend", None))
+                              velocity_blend_override=getattr(args, "velocity_blend", None),
+                              delay_schedule_override=getattr(args, "delay_schedule", None))
     cfg.origin = data["origin"]
     cfg.setpoints = getattr(args, "setpoints", "attitude") or "attitude"
     cfg.loop_sync = getattr(args, "sync", None) or cfg.loop_sync
@@ -357,6 +361,7 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
             "setpoints": cfg.setpoints, "control_rate_hz": cfg.control_rate_hz,
             "loop_sync": cfg.loop_sync, "loop_drive": cfg.loop_drive,
             "force_observer": observer, "velocity_blend": blend, "lag_compensation": lag_settings,
+            "delay_schedule": cfg.delay_schedule,
             "hover_noise": cfg.hover_noise, "duration_s": args.duration, "start_utc": log.dir.name,
             "python": sys.version.split()[0], "seed": None,
             "seed_note": "the service draws no random numbers; the bundled plant's seed is its "
@@ -418,6 +423,7 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
                # the per-step horizon, age + delay, is the log's lag_horizon_s)
                "lag_delay_s": lag.delay_now_s if lag else None,
                "force_observer": observer, "velocity_blend": blend,
+               "delay_schedule": cfg.delay_schedule,
                "wall_s": round(time.time() - started, 2), "process": process}
     log.write_json("summary.json", summary)
     return summary

@@ -77,6 +77,9 @@ class ServiceSettings:
     force_observer: object | None = None
     # outer_loop.velocity_blend (companion.core.velocity_blend.VelocityBlendConfig); None: off
     velocity_blend: object | None = None
+    # outer_loop.delay_schedule: DelaySchedule's keyword arguments (companion.core.delay_schedule);
+    # None: off
+    delay_schedule: dict | None = None
     # the hover-thrust estimator's noise learning (companion.service.hover_thrust.NOISE_LEARNING):
     # "residual" flies; replay sets "fused" for a flight recorded before the key (as it flew)
     hover_noise: str = "residual"

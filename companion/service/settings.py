@@ -162,6 +162,34 @@ SCHEMA: dict = {
             "limit_m_s": Field(float, min=0.0, max=5.0, default=1.0,
                                doc="largest norm of the blend's correction"),
         },
+        "delay_schedule": {
+            "enabled": Field(bool, default=False,
+                             doc="time-scale the law's bandwidth by the identified round trip of "
+                                 "the link (companion.core.delay_schedule); --delay-schedule "
+                                 "overrides"),
+            "crossover_hz": Field(float, min=0.05, max=20.0, default=0.74,
+                                  doc="the gains' crossover behind the attitude lag"),
+            "delay_ref_s": Field(float, min=0.0, max=1.0, default=0.15,
+                                 doc="the round trip the gains fly with as they are (k = 1 up to it)"),
+            "k_min": Field(float, min=0.1, max=1.0, default=0.5, doc="lowest time scale"),
+            "k_rate": Field(float, min=0.001, max=10.0, default=0.3,
+                            doc="fastest change of the time scale, per s"),
+            "vertical": Field(bool, default=False,
+                              doc="scale the down axis too (by the thrust's lag)"),
+            "attitude_tau_s": Field(float, min=0.0, max=5.0, default=0.25,
+                                    doc="the attitude lag without the lag compensation (with it: "
+                                        "its tau)"),
+            "thrust_tau_s": Field(float, min=0.0, max=2.0, default=0.05,
+                                  doc="the thrust's lag (the vertical's rule)"),
+            "delay_max_s": Field(float, min=0.01, max=1.0, default=0.3,
+                                 doc="the identified round trip's upper bound"),
+            "identify_window_s": Field(float, min=0.5, max=600.0, default=5.0,
+                                       doc="the identification's forgetting window"),
+            "delay_rate": Field(float, min=0.0, max=10.0, default=0.1,
+                                doc="the identified round trip's fastest change, s per s"),
+            "min_excitation_deg": Field(float, min=0.0, max=45.0, default=1.0,
+                                        doc="identify only while the command moves this much"),
+        },
     },
     "failsafe": {
         "position_max_age_s": Field(float, min=0.02, max=5.0, default=0.3),
@@ -224,10 +252,36 @@ def velocity_blend(data: dict, override: str | None = None):
     return VelocityBlendConfig(**vb) if on else None
 
 
+def delay_schedule(data: dict, override: str | None = None, file: str = "companion.yaml"):
+    """The delay schedule's settings (a dict of :class:`~companion.core.delay_schedule.DelaySchedule`'s
+    keyword arguments) if it is on, else None; ``override`` ("on" / "off", ``--delay-schedule``)
+    beats ``enabled``. Settings without the section (a flight recorded before it existed) have
+    none. ConfigError when ``delay_ref_s`` exceeds ``delay_max_s``."""
+    from companion.config import ConfigError
+    from companion.core.delay_schedule import DelaySchedule
+
+    ds = data.get("outer_loop", {}).get("delay_schedule")
+    if ds is None:
+        if override != "on":
+            return None
+        from companion.schema import validate
+        ds = validate({}, SCHEMA["outer_loop"]["delay_schedule"], file)
+    ds = dict(ds)
+    enabled = ds.pop("enabled")
+    if not (enabled if override is None else override == "on"):
+        return None
+    if ds["delay_ref_s"] > ds["delay_max_s"]:
+        raise ConfigError(file, "outer_loop.delay_schedule.delay_ref_s",
+                          f"at most delay_max_s ({ds['delay_max_s']})", ds["delay_ref_s"])
+    DelaySchedule(**ds)                 # checks the values
+    return ds
+
+
 def service_settings(data: dict, *, connect_url: str, duration_s: float | None = None,
                      inner_loop: str | None = None, rate_hz: float | None = None,
                      file: str = "companion.yaml", force_observer_override: str | None = None,
-                     velocity_blend_override: str | None = None):
+                     velocity_blend_override: str | None = None,
+                     delay_schedule_override: str | None = None):
     """ServiceSettings (SI) from a checked mapping, with command-line overrides."""
     from companion.service.service import ServiceSettings
 
@@ -268,6 +322,7 @@ def service_settings(data: dict, *, connect_url: str, duration_s: float | None =
         loop_sync=data["loop"]["sync"] if "loop" in data else "timer",
         loop_drive=data["loop"]["drive"] if "loop" in data else "position",
         velocity_blend=velocity_blend(data, velocity_blend_override),
+        delay_schedule=delay_schedule(data, delay_schedule_override, file),
     )
 
 

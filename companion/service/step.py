@@ -77,6 +77,7 @@ class StepInfo:
     force_f: tuple = (math.nan,) * 3         # the force observer's estimate fed (m/s^2 NED), or nan
     observer_state: int = 0                  # OBSERVER_OFF / _ACTIVE / _FROZEN
     blend_r: tuple = (math.nan,) * 3         # the velocity blend's residual added (m/s NED), or nan
+    schedule: tuple = (math.nan,) * 3        # the delay schedule's delay_s, k, k_z, or nan
 
     @property
     def q_d(self) -> np.ndarray | None:
@@ -133,7 +134,7 @@ class ControlStep:
 
     def __init__(self, position_loop, mass_kg: float, g: float, limits: sp.Limits, *,
                  setpoints: str = "attitude", inner_loop: str = "autopilot", attitude_loop=None,
-                 lag=None, force_observer=None, velocity_blend=None):
+                 lag=None, force_observer=None, velocity_blend=None, delay_schedule=None):
         self.position_loop = position_loop
         self.attitude_loop = attitude_loop
         self.mass_kg = float(mass_kg)
@@ -147,12 +148,15 @@ class ControlStep:
         self._position_count = -1               # the telemetry sample the observer last saw
         self.blend = velocity_blend             # companion.core.velocity_blend.VelocityBlend or None
         self._blend_count = -1                  # the telemetry sample the blend last saw
+        self.schedule = delay_schedule          # companion.core.delay_schedule.DelaySchedule or None
 
     def reset(self) -> None:
         """Fresh controller memories (the stream starts)."""
         self.position_loop.reset()
         if self.lag is not None:
             self.lag.reset()
+        if self.schedule is not None:
+            self.schedule.reset()
         if self.attitude_loop is not None:
             self.attitude_loop.reset()
         self._reset_observer()
@@ -241,10 +245,14 @@ class ControlStep:
             self._blend_count = count
             blend_r = (blend.rx, blend.ry, blend.rz)   # the residual, added to the loop's velocity
         lag = self.lag
+        sched = self.schedule
         if lag is None:
             if blend_r is not None:
                 v = _plus(v, blend_r)
-            cmd = loop.update(ref.p, ref.v, ref.a, ref.yaw, p, v, dt_s, accel_offset=offset)
+            rp, rv = ref.p, ref.v
+            if sched is not None:
+                rp, rv = self._scheduled(rp, rv, p, v, q, ref.t, sched.attitude_tau_s, dt_s)
+            cmd = loop.update(rp, rv, ref.a, ref.yaw, p, v, dt_s, accel_offset=offset)
         else:
             if (lag.identify or lag.identify_delay) and math.isfinite(ref.t):   # identify
                 lag.observe(sp.unit4(q), dt_s)
@@ -257,6 +265,8 @@ class ControlStep:
             if type(rp) is not tuple or type(rv) is not tuple or type(ra) is not tuple:
                 rp, rv, ra = tuple(_floats(rp)), tuple(_floats(rv)), tuple(_floats(ra))
             rp, rv, ra = lag.reference(rp, rv, ra, ref.j)
+            if sched is not None:
+                rp, rv = self._scheduled(rp, rv, p, v, q, ref.t, lag.identifier.tau_s, dt_s)
             cmd = loop.update(rp, rv, ra, ref.yaw, p, v, dt_s, accel_offset=offset)
         # |f| = thrust / m: the mass cancels in the normalised thrust
         thrust_norm = hover_norm * cmd.thrust_n / weight
@@ -270,7 +280,7 @@ class ControlStep:
         else:
             setp = sp.make_attitude_setpoint(cmd.q_d_f, thrust_norm, lim)
             q_target = setp.q
-        if lag is None and obs is None and blend is None:
+        if lag is None and obs is None and blend is None and sched is None:
             return setp, StepInfo(reference=ref, command=cmd, q_target=q_target,
                                   thrust_norm_raw=thrust_norm)
         lag_v, force_v, state = _NAN5, _NAN3, OBSERVER_OFF
@@ -286,4 +296,18 @@ class ControlStep:
                 state = OBSERVER_FROZEN if obs.frozen else OBSERVER_ACTIVE
         if blend_r is None:
             blend_r = _NAN3
-        return setp, StepInfo(ref, cmd, q_target, thrust_norm, lag_v, force_v, state, blend_r)
+        sched_v = _NAN3
+        if sched is not None:
+            sched.commanded(q_target)
+            sched_v = (sched.delay_s, sched.k, sched.k_z)
+        return setp, StepInfo(ref, cmd, q_target, thrust_norm, lag_v, force_v, state, blend_r,
+                              sched_v)
+
+    def _scheduled(self, rp, rv, p, v, q, t: float, tau_s: float, dt_s: float):
+        """The delay schedule's step (identification while tracking, ``k``, the reference moved
+        so that the loop sees ``k^2 e`` and ``k e_dot``)."""
+        sched = self.schedule
+        if math.isfinite(t):
+            sched.observe(sp.unit4(q), tau_s, dt_s)
+        sched.update(tau_s, dt_s)
+        return sched.apply(rp, rv, p, v)

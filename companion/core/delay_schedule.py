@@ -1,0 +1,252 @@
+"""Delay schedule: the outer loop's bandwidth time-scaled by the loop's round-trip delay.
+
+Fig. 2's outer loop (eq. 18, :mod:`companion.core.position_loop`) closes around the autopilot's
+attitude response and the link: the acceleration the vehicle gets is the commanded one through
+the attitude lag and the round trip ``D`` of the link (the uplink's latency, which no message
+shows, and the downlink's beyond the telemetry age measured from the arrival),
+``a(s) = e^{-D s} a_c / (1 + tau s)`` (:mod:`companion.core.lag_compensation`, 4). Per axis the
+plant the law sees is a double integrator behind that lag, ``L(s) = C(s) e^{-D s} / (s^2 (1 +
+tau s))``. The shipped gains leave about 20 deg of phase margin at the delay they fly with
+(PX4's own response: ``D`` about 0.04-0.05 s identified, ``tau`` 0.16-0.27 s); 0.1 s more (50 ms
+of radio latency each way) costs ``omega_c D`` = 0.47 rad at their crossover ``omega_c`` (0.74
+Hz) and the loop whirls there, at the tilt limit.
+
+Time scaling restores the margin: for a double-integrator plant the law ``C_k(s) = k^2 C(s / k)``
+(``0 < k <= 1``) gives the same loop shape ``k`` times slower, the crossover at ``k omega_c`` with
+the controller's phase there unchanged, so the phase the lag and the delay take at crossover,
+
+    ``phi(k) = atan(k omega_c tau) + k omega_c D``,
+
+is all that changes. The schedule chooses the largest ``k <= 1`` that keeps it at what it is
+at the reference delay ``D_ref`` (``delay_ref_s``: the round trip the gains were tuned to fly
+with), ``phi(k; D) = phi(1; D_ref)`` (Newton's method: ``phi`` is increasing and concave in
+``k``); ``k = 1`` whenever ``D <= D_ref``, so a flight at the reference delay is the unscheduled
+flight to the bit. ``k`` is bounded below by ``k_min`` and moves at most ``k_rate`` per second.
+The vertical axis, which the collective thrust drives without waiting for the attitude, has its
+own ``k_z`` from the same rule with the thrust's lag ``tau_z`` (``vertical``; else ``k_z = 1``).
+
+The scaling is applied to the error the law sees, ``e -> k^2 e``, ``e_dot -> k e_dot`` (the
+reference handed to the loop is moved accordingly, the feed-forward left as it is): for the
+proportional part, the integer-order derivative and the S-plane term of eq. 11 (``ks tanh(k1/2
+e + k2/2 e_dot)`` becomes ``ks tanh(k1/2 k^2 e + k2/2 k e_dot)``: its bound ``ks``, an
+acceleration, kept) this is ``k^2 C(s / k)`` exactly; the fractional terms of eqs. 16-17 get
+``k`` (``D^mu``, rate form) and ``k^2`` (``D^-lambda``) where the exact scaling has ``k^(2-mu)``
+and ``k^(2+lambda)``: a little more derivative and integral than the exact scaling (0.75 against
+0.69 and 0.56 against 0.45 at ``k = 0.75`` with the shipped orders), which adds phase lead near
+crossover.
+
+``D`` is identified on line from commanded against measured tilt by the output-error bank of
+:class:`companion.core.lag_compensation.DelayIdentifier` (the delay in front of the lag ``tau``
+in use), its own instance: the lag compensation's prediction is not moved by it. Until the bank
+has seen enough excitation ``D`` is ``delay_ref_s`` (``k = 1``).
+
+Plain floats on the per-step path; time comes in as ``dt_s``. Pure: math only.
+"""
+from __future__ import annotations
+
+import math
+
+from companion.core.errors import ParameterError
+from companion.core.lag_compensation import DelayIdentifier, LagIdentifier, _bank_step, body_z_xy
+
+
+def _num(name: str, v, lo: float, hi: float, lo_open: bool = False) -> float:
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    ok = ok and (v > lo if lo_open else v >= lo) and v <= hi
+    if not ok:
+        raise ParameterError(name, f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}]", v)
+    return float(v)
+
+
+def phase_lag(k: float, omega_c: float, tau_s: float, delay_s: float) -> float:
+    """``phi(k)`` of the module docstring (rad): the lag's and the delay's phase at the time-scaled
+    crossover ``k omega_c``."""
+    w = k * omega_c
+    return math.atan(w * tau_s) + w * delay_s
+
+
+def scale_for(omega_c: float, tau_s: float, delay_s: float, delay_ref_s: float,
+              k_min: float) -> float:
+    """The largest ``k`` in ``[k_min, 1]`` with ``phi(k; delay_s) <= phi(1; delay_ref_s)``
+    (module docstring): 1 when ``delay_s <= delay_ref_s``."""
+    budget = phase_lag(1.0, omega_c, tau_s, delay_ref_s)
+    if delay_s <= delay_ref_s or phase_lag(1.0, omega_c, tau_s, delay_s) <= budget:
+        return 1.0
+    if phase_lag(k_min, omega_c, tau_s, delay_s) >= budget:
+        return k_min
+    # Newton from k = 1: phi is increasing and concave in k, so after the first step the
+    # iterates approach the root from below, monotonically
+    wt, wd = omega_c * tau_s, omega_c * delay_s
+    k = 1.0
+    for _ in range(20):
+        x = k * wt
+        f = math.atan(x) + k * wd - budget
+        step = f / (wt / (1.0 + x * x) + wd)
+        k -= step
+        if abs(step) < 1e-12:
+            break
+    return min(1.0, max(k_min, k))
+
+
+def crossover_rad_s(gains: dict, tau_s: float = 0.0) -> float:
+    """The crossover (rad/s, ``|L(j omega)| = 1``) of eq. 18's law linearised about zero error
+    (``kp + ki s^-lambda + kd s^mu + ks (k1 s^0 + k2 s) / 2``; the keys of a ``position`` gains
+    section: ``kp ki kd lam mu`` and optionally ``k1 k2 ks``) on a double integrator behind a lag
+    ``tau_s``: what ``crossover_hz`` is for a gain set (bisection on a log grid)."""
+    kp, ki, kd = float(gains["kp"]), float(gains.get("ki", 0.0)), float(gains.get("kd", 0.0))
+    lam, mu = float(gains.get("lam", 1.0)), float(gains.get("mu", 1.0))
+    ks = float(gains.get("ks", 0.0))
+    a, b = 0.5 * ks * float(gains.get("k1", 0.0)), 0.5 * ks * float(gains.get("k2", 0.0))
+
+    def mag(w: float) -> float:
+        s = complex(0.0, w)
+        c = kp + ki * s ** (-lam) + kd * s ** mu + a + b * s
+        return abs(c / (s * s * (1.0 + tau_s * s)))
+
+    lo, hi = 1e-3, 1e3
+    if not mag(lo) > 1.0 > mag(hi):
+        raise ParameterError("gains", "a law with one crossover in [1e-3, 1e3] rad/s", gains)
+    for _ in range(200):
+        mid = math.sqrt(lo * hi)
+        if mag(mid) > 1.0:
+            lo = mid
+        else:
+            hi = mid
+    return math.sqrt(lo * hi)
+
+
+#: the shortest lag a valley model keeps (s)
+TAU_FLOOR_S = 0.02
+
+
+class ValleyIdentifier(DelayIdentifier):
+    """The round trip ``D`` of ``a(s) = e^{-D s} a_c / (1 + tau s)`` along the valley of the
+    output error: a lag-only fit (:class:`~companion.core.lag_compensation.LagIdentifier`, no
+    delay) gives ``tau_0``, and a response with a delay ``D`` and a lag ``tau`` is, at the low
+    frequencies the command has, the same to first order when ``tau + D = tau_0``; the bank's
+    models are ``y_j' = (u(t - D_j) - y_j) / tau_j`` with ``tau_j = max(tau_0 - D_j,``
+    :data:`TAU_FLOOR_S` ``)``, ``D_j`` evenly on ``[0, delay_max_s]``, scored, interpolated and
+    approached as :class:`~companion.core.lag_compensation.DelayIdentifier` does. Where the
+    command has content near the loop's crossover (the whirl's frequency above all) the split
+    shows: a pure delay turns the phase further there than a lag of the same low-frequency
+    delay. ``update(u, y, tau_0, dt_s)``; ``tau_s``: the lag that goes with ``delay_s``."""
+
+    def update(self, u, y, tau_s: float, dt_s: float) -> float:
+        ux, uy = u
+        mx, my = y
+        if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(mx) and math.isfinite(my)):
+            return self.delay_s
+        key = (dt_s, tau_s)
+        if key != self._key:
+            self._key = key
+            self._alphas = tuple(-math.expm1(-dt_s / max(tau_s - d, TAU_FLOOR_S))
+                                 for d in self.candidates)
+            self._lag_steps = tuple(int(round(d / dt_s)) for d in self.candidates)
+            self._forget = math.exp(-dt_s / self.window_s)
+        buf = self._u
+        buf.append((ux, uy))
+        n = len(buf)
+        keep_n = self._lag_steps[-1] + 1
+        if n > keep_n:
+            del buf[:n - keep_n]
+            n = keep_n
+        _bank_step(self, [(a, *(buf[-1 - k] if k < n else buf[0]))
+                          for a, k in zip(self._alphas, self._lag_steps)], ux, uy, mx, my)
+        if self._weight > 0.5 and n == keep_n:
+            self._estimate(dt_s)
+        self.tau_s = max(tau_s - self.delay_s, TAU_FLOOR_S)
+        return self.delay_s
+
+
+class DelaySchedule:
+    """The schedule of the module docstring for one flight.
+
+    Per step: :meth:`observe` (the attitude measured now against the one commanded last step: the
+    delay's identification), :meth:`update` (``k`` and ``k_z`` for this step), :meth:`apply`
+    (the reference the loop is to see), then :meth:`commanded` with the attitude sent.
+    ``delay_s`` is the delay in use, ``k`` / ``k_z`` the scales (the flight log's values).
+    ``attitude_tau_s`` is the lag the caller passes as ``tau_s`` when it has no other (without
+    the lag compensation); ``thrust_tau_s`` the vertical's."""
+
+    def __init__(self, crossover_hz: float = 0.74, delay_ref_s: float = 0.15, k_min: float = 0.5,
+                 k_rate: float = 0.3, vertical: bool = False, attitude_tau_s: float = 0.25,
+                 thrust_tau_s: float = 0.05, delay_max_s: float = 0.3,
+                 identify_window_s: float = 5.0, delay_rate: float = 0.1,
+                 min_excitation_deg: float = 1.0):
+        self.crossover_hz = _num("crossover_hz", crossover_hz, 0.0, 20.0, lo_open=True)
+        self.omega_c = 2.0 * math.pi * self.crossover_hz
+        self.delay_max_s = _num("delay_max_s", delay_max_s, 0.0, 1.0, lo_open=True)
+        self.delay_ref_s = _num("delay_ref_s", delay_ref_s, 0.0, self.delay_max_s)
+        self.k_min = _num("k_min", k_min, 0.0, 1.0, lo_open=True)
+        self.k_rate = _num("k_rate", k_rate, 0.0, 10.0, lo_open=True)
+        self.vertical = bool(vertical)
+        self.attitude_tau_s = _num("attitude_tau_s", attitude_tau_s, 0.0, 5.0)
+        self.thrust_tau_s = _num("thrust_tau_s", thrust_tau_s, 0.0, 2.0)
+        self.identifier = ValleyIdentifier(
+            self.delay_ref_s, self.delay_max_s,
+            _num("identify_window_s", identify_window_s, 0.0, 600.0, lo_open=True),
+            _num("delay_rate", delay_rate, 0.0, 10.0),
+            _num("min_excitation_deg", min_excitation_deg, 0.0, 45.0))
+        # tau_0: the lag-only fit the valley is drawn from
+        self.lag_identifier = LagIdentifier(self.attitude_tau_s, 0.05, 0.6, identify_window_s,
+                                            0.05, min_excitation_deg)
+        self.reset()
+
+    def reset(self) -> None:
+        """A fresh flight: the delay back to ``delay_ref_s``, ``k = k_z = 1``."""
+        self.identifier.reset()
+        self.lag_identifier.reset()
+        self.identifier.tau_s = self.attitude_tau_s
+        self._q_cmd = None
+        self.k = self.k_z = 1.0
+        self._key = None
+        self._target = (1.0, 1.0)
+
+    @property
+    def delay_s(self) -> float:
+        """The round trip in use (identified, or ``delay_ref_s`` until then)."""
+        return self.identifier.delay_s
+
+    def observe(self, q_meas, tau_s: float, dt_s: float) -> None:
+        """The attitude measured now (a unit 4-tuple) against the one commanded last step, the lag
+        ``tau_s`` in use: the delay's identification (once a command was given)."""
+        if self._q_cmd is None:
+            return
+        u, y = body_z_xy(self._q_cmd), body_z_xy(q_meas)
+        self.identifier.update(u, y, self.lag_identifier.update(u, y, dt_s), dt_s)
+
+    def update(self, tau_s: float, dt_s: float) -> tuple[float, float]:
+        """``(k, k_z)`` for this step: towards the rule's values for the delay in use and the lag
+        ``tau_s``, at most ``k_rate * dt_s`` each."""
+        d = self.identifier.delay_s
+        tau_s = self.identifier.tau_s
+        key = (d, tau_s)
+        if key != self._key:                # the rule's values, once per new delay or lag
+            self._key = key
+            kz = (scale_for(self.omega_c, self.thrust_tau_s, d, self.delay_ref_s, self.k_min)
+                  if self.vertical else 1.0)
+            self._target = (scale_for(self.omega_c, tau_s, d, self.delay_ref_s, self.k_min), kz)
+        th, tz = self._target
+        k, kz = self.k, self.k_z
+        if k != th or kz != tz:
+            step = self.k_rate * dt_s
+            self.k = k + max(-step, min(step, th - k))
+            self.k_z = kz + max(-step, min(step, tz - kz))
+        return self.k, self.k_z
+
+    def apply(self, p_ref, v_ref, p, v):
+        """The reference ``(p, v)`` the loop is to see (3-tuples of floats) so that its error is
+        ``k^2 e`` and its error rate ``k e_dot`` (``k_z`` on the down axis); as it is at
+        ``k = k_z = 1``."""
+        k, kz = self.k, self.k_z
+        if k == 1.0 and kz == 1.0:
+            return p_ref, v_ref
+        k2, kz2 = k * k, kz * kz
+        return ((p[0] + k2 * (p_ref[0] - p[0]), p[1] + k2 * (p_ref[1] - p[1]),
+                 p[2] + kz2 * (p_ref[2] - p[2])),
+                (v[0] + k * (v_ref[0] - v[0]), v[1] + k * (v_ref[1] - v[1]),
+                 v[2] + kz * (v_ref[2] - v[2])))
+
+    def commanded(self, q_cmd) -> None:
+        """The attitude sent this step (a unit 4-tuple): the identification's input next step."""
+        self._q_cmd = q_cmd
