@@ -363,7 +363,8 @@ def build(rec: Recording, controller: str | None = None, config_file: str | None
                               duration_s=meta.get("duration_s"), inner_loop=meta.get("inner_loop"),
                               rate_hz=None if config_file is not None else meta.get("control_rate_hz"),
                               file=file, force_observer_override=_flown(meta, "force_observer"),
-                              velocity_blend_override=_flown(meta, "velocity_blend"))
+                              velocity_blend_override=_flown(meta, "velocity_blend"),
+                              delay_schedule_override=_flown(meta, "delay_schedule"))
     cfg.origin = data["origin"]
     # the steps run at their recorded times (ReplayTimeLoop), whichever loop mode made them (a
     # telemetry-locked flight's ticks, t_loop_s + late_s, are played on the timer's grid), and
@@ -472,5 +473,6 @@ def replay(flight, controller: str | None = None, config_file: str | None = None
     return ReplayRun(rec, tl, prov, v0, [(t - v0, f) for t, f in link.sent],
                      list(service.failsafes), log.events.items, log.csv.rows,
                      FlightService.csv_columns(term_names, cfg.lag_compensation is not None,
-                                              cfg.force_observer is not None),
+                                              cfg.force_observer is not None,
+                                              cfg.delay_schedule is not None),
                      res.exit_code if res else None, notes)

@@ -101,7 +101,8 @@ def _term(name: str):
     return get
 
 
-def columns(term_names: tuple[str, ...], lag: bool = False, force_observer: bool = False) -> "ColumnList":
+def columns(term_names: tuple[str, ...], lag: bool = False, force_observer: bool = False,
+            schedule: bool = False) -> "ColumnList":
     """The flight log's columns. ``t_s``: trajectory time while tracking (nan otherwise, so that
     ``companion report`` and the metrics see the tracking part only); ``t_phase_s``: time in the
     phase's own reference (negative during the transition); ``t_loop_s``: control-grid time since
@@ -109,8 +110,10 @@ def columns(term_names: tuple[str, ...], lag: bool = False, force_observer: bool
     ``lag`` (the lag compensation on), its prediction horizon, lag time constant and lead.
     ``force_observer``: the flight has one (``outer_loop.force_observer.enabled``): its estimate
     ``force_obs_*_m_s2`` (the unmodelled specific force; ``-`` it is fed forward) and its
-    ``force_obs_state`` (0 reset / not fusing, 1 fusing, 2 frozen: a limit acted); a flight
-    without these options has the columns it always had."""
+    ``force_obs_state`` (0 reset / not fusing, 1 fusing, 2 frozen: a limit acted). ``schedule``
+    (``outer_loop.delay_schedule.enabled``): the identified round trip ``sched_delay_s`` and the
+    time scales ``sched_k`` (horizontal) and ``sched_k_z``. A flight without these options has
+    the columns it always had."""
     cols = [
         Column(("t_s",), lambda r: (r.info.t if r.tracking else math.nan,)),
         Column(("t_phase_s",), lambda r: (r.info.t,)),
@@ -150,6 +153,8 @@ def columns(term_names: tuple[str, ...], lag: bool = False, force_observer: bool
     if force_observer:
         cols += [_per_axis("force_obs_{}_m_s2", lambda r: r.info.force_f),
                  Column(("force_obs_state",), lambda r: (r.info.observer_state,))]
+    if schedule:
+        cols.append(Column(("sched_delay_s", "sched_k", "sched_k_z"), lambda r: r.info.schedule))
     return ColumnList(cols)
 
 
@@ -183,10 +188,10 @@ class Recorder:
     log (``None``: nothing is written). A writer that fails once is turned off, never raised."""
 
     def __init__(self, log, term_names: tuple[str, ...], say: Callable[[str], None],
-                 lag: bool = False, force_observer: bool = False):
+                 lag: bool = False, force_observer: bool = False, schedule: bool = False):
         self.log = log
         self.say = say
-        self.columns = columns(term_names, lag, force_observer)
+        self.columns = columns(term_names, lag, force_observer, schedule)
         self.events_on = log is not None
         self.rows_on = log is not None
         # a real flight log's row writer thread (the fakes and replay's log take rows at once)

@@ -32,6 +32,7 @@ import signal
 import traceback
 from typing import Callable
 
+from companion.core.delay_schedule import DelaySchedule
 from companion.core.errors import NonFiniteError
 from companion.core import quaternion as quat
 from companion.service import recorder as rec
@@ -87,11 +88,13 @@ class FlightService(Sequencer, FailsafeActions, ControlLoop):
         lag = settings.lag_compensation
         observer = settings.force_observer
         blend = settings.velocity_blend
+        schedule = settings.delay_schedule
         self.control = ControlStep(position_loop, mass_kg, g, settings.limits,
                                    setpoints=settings.setpoints, inner_loop=settings.inner_loop,
                                    attitude_loop=attitude_loop, lag=lag,
                                    force_observer=observer.build(g) if observer else None,
-                                   velocity_blend=blend.build() if blend else None)
+                                   velocity_blend=blend.build() if blend else None,
+                                   delay_schedule=DelaySchedule(**schedule) if schedule else None)
         self.telemetry = Telemetry(settings.hover_filter_tau_s)
         self.refs = FlightReference(trajectory, settings.step_s, settings.duration_s, settings.origin)
         self.refs.with_jerk = lag is not None
@@ -99,7 +102,8 @@ class FlightService(Sequencer, FailsafeActions, ControlLoop):
         self.owner = Ownership(getattr(link, "autopilot", "px4"))
         self.marker = AttemptMarker(settings.attempt_marker)
         self.recorder = rec.Recorder(log, term_names, self.say, lag=lag is not None,
-                                     force_observer=observer is not None)
+                                     force_observer=observer is not None,
+                                     schedule=schedule is not None)
         self.stats = StepStats()
         self.failsafes: list[dict] = []
         self.verdict: Verdict | None = None   # the failsafe being handled (the first one raised)
@@ -139,8 +143,8 @@ class FlightService(Sequencer, FailsafeActions, ControlLoop):
 
     @staticmethod
     def csv_columns(term_names: tuple[str, ...], lag: bool = False,
-                    force_observer: bool = False) -> list[str]:
-        return rec.header(rec.columns(term_names, lag, force_observer))
+                    force_observer: bool = False, schedule: bool = False) -> list[str]:
+        return rec.header(rec.columns(term_names, lag, force_observer, schedule))
 
     def _entered(self, old: State, event: Event, new: State) -> None:
         """After each transition of the machine: the entry actions, then wake who waits."""
