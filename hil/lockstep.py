@@ -28,10 +28,12 @@ numbers. What is the same as ``companion fly``:
   ``confirmation`` field counting), so that a lossy link (the scenario's ``link``, both ways) can
   delay the offboard mode but not leave it unasked; a refused one is asked anew with its retries
   (OFFBOARD asked before any setpoint got through: the service streams ``flight.prestream_s`` of
-  them first, so its first request is not refused so). The start point is held ``--settle-s``; if the
-  heartbeat has not shown the vehicle armed in its offboard mode by then, the hold goes on until it
-  does (at most :data:`MODE_WAIT_S`) and then ``--settle-s`` more, as the service starts the
-  trajectory only once the heartbeat shows OFFBOARD.
+  them first, so its first request is not refused so). The start point is held until the
+  heartbeat shows the vehicle armed in its offboard mode (at most :data:`MODE_WAIT_S`) and then
+  ``--settle-s`` more, as the service flies its transition and starts the trajectory only once
+  the heartbeat shows OFFBOARD; the force observer learns (``observe``) and the hover-thrust
+  estimate fuses only from then too, as the service's do (``HOVER_FUSED``): before it the
+  autopilot does not fly the thrust sent (with ``--settle-s 0``, from the start, as before).
 
 ``--log-csv FILE`` writes one row per control step of the trajectory (the measured part): its
 time ``t_s`` and, named as in ``companion fly``'s flight.csv, the tracking error against the
