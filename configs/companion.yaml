@@ -81,7 +81,7 @@ outer_loop:                 # options of the outer loop beyond the paper's law (
     k_min: 0.5              # lowest time scale
     k_rate: 0.3             # fastest change of k, per s
     vertical: false         # scale the down axis too (its rule with thrust_tau_s)
-    attitude_tau_s: 0.25    # the lag-only fit's start (and the rule's lag until identified)
+    attitude_tau_s: 0.25    # where the identification's lag-only fit starts
     thrust_tau_s: 0.05      # the thrust's own lag (motors)
     delay_max_s: 0.3        # the identified round trip's upper bound
     identify_window_s: 5.0

@@ -115,6 +115,10 @@ def crossover_rad_s(gains: dict, tau_s: float = 0.0) -> float:
     return math.sqrt(lo * hi)
 
 
+#: the identification runs on every this many steps (over their time). 2 halves its cost but
+#: biases the identified delay up by about half its step (0.01 s): measured, `default` 3.29 ->
+#: 3.33 m s and `ardupilot` 1.97 -> 2.01 (k below 1 where it was 1), so every step it is
+IDENTIFY_EVERY = 1
 #: the shortest lag a valley model keeps (s)
 TAU_FLOOR_S = 0.02
 
@@ -165,8 +169,7 @@ class DelaySchedule:
     delay's identification), :meth:`update` (``k`` and ``k_z`` for this step), :meth:`apply`
     (the reference the loop is to see), then :meth:`commanded` with the attitude sent.
     ``delay_s`` is the delay in use, ``k`` / ``k_z`` the scales (the flight log's values).
-    ``attitude_tau_s`` is the lag the caller passes as ``tau_s`` when it has no other (without
-    the lag compensation); ``thrust_tau_s`` the vertical's."""
+    ``attitude_tau_s`` is where the lag-only fit starts; ``thrust_tau_s`` the vertical's lag."""
 
     def __init__(self, crossover_hz: float = 0.74, delay_ref_s: float = 0.15, k_min: float = 0.5,
                  k_rate: float = 0.3, vertical: bool = False, attitude_tau_s: float = 0.25,
@@ -180,7 +183,7 @@ class DelaySchedule:
         self.k_min = _num("k_min", k_min, 0.0, 1.0, lo_open=True)
         self.k_rate = _num("k_rate", k_rate, 0.0, 10.0, lo_open=True)
         self.vertical = bool(vertical)
-        self.attitude_tau_s = _num("attitude_tau_s", attitude_tau_s, 0.0, 5.0)
+        self.attitude_tau_s = _num("attitude_tau_s", attitude_tau_s, 0.05, 0.6)
         self.thrust_tau_s = _num("thrust_tau_s", thrust_tau_s, 0.0, 2.0)
         self.identifier = ValleyIdentifier(
             self.delay_ref_s, self.delay_max_s,
@@ -197,6 +200,7 @@ class DelaySchedule:
         self.identifier.reset()
         self.lag_identifier.reset()
         self.identifier.tau_s = self.attitude_tau_s
+        self._count = 0
         self._q_cmd = None
         self.k = self.k_z = 1.0
         self._key = None
@@ -207,17 +211,23 @@ class DelaySchedule:
         """The round trip in use (identified, or ``delay_ref_s`` until then)."""
         return self.identifier.delay_s
 
-    def observe(self, q_meas, tau_s: float, dt_s: float) -> None:
-        """The attitude measured now (a unit 4-tuple) against the one commanded last step, the lag
-        ``tau_s`` in use: the delay's identification (once a command was given)."""
+    def observe(self, q_meas, dt_s: float) -> None:
+        """The attitude measured now (a unit 4-tuple) against the one commanded last step: the
+        delay's identification (once a command was given), on every :data:`IDENTIFY_EVERY`-th
+        step over that many steps' time."""
         if self._q_cmd is None:
             return
+        self._count += 1
+        if self._count < IDENTIFY_EVERY:
+            return
+        self._count = 0
         u, y = body_z_xy(self._q_cmd), body_z_xy(q_meas)
-        self.identifier.update(u, y, self.lag_identifier.update(u, y, dt_s), dt_s)
+        dt = dt_s * IDENTIFY_EVERY
+        self.identifier.update(u, y, self.lag_identifier.update(u, y, dt), dt)
 
-    def update(self, tau_s: float, dt_s: float) -> tuple[float, float]:
+    def update(self, dt_s: float) -> tuple[float, float]:
         """``(k, k_z)`` for this step: towards the rule's values for the delay in use and the lag
-        ``tau_s``, at most ``k_rate * dt_s`` each."""
+        identified with it, at most ``k_rate * dt_s`` each."""
         d = self.identifier.delay_s
         tau_s = self.identifier.tau_s
         key = (d, tau_s)

@@ -176,9 +176,8 @@ SCHEMA: dict = {
                             doc="fastest change of the time scale, per s"),
             "vertical": Field(bool, default=False,
                               doc="scale the down axis too (by the thrust's lag)"),
-            "attitude_tau_s": Field(float, min=0.0, max=5.0, default=0.25,
-                                    doc="the attitude lag without the lag compensation (with it: "
-                                        "its tau)"),
+            "attitude_tau_s": Field(float, min=0.05, max=0.6, default=0.25,
+                                    doc="where the lag-only fit of the identification starts"),
             "thrust_tau_s": Field(float, min=0.0, max=2.0, default=0.05,
                                   doc="the thrust's lag (the vertical's rule)"),
             "delay_max_s": Field(float, min=0.01, max=1.0, default=0.3,

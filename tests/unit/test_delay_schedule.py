@@ -90,8 +90,8 @@ def _commands(sched, delay_s, tau_s, seconds):
         w = math.sqrt(max(0.0, 1.0 - u[k - 1][0] ** 2 - u[k - 1][1] ** 2))
         # a unit quaternion whose body z has the NED x, y components u (small tilts: exact enough)
         sched.commanded(_q_for(u[k - 1]))
-        sched.observe(_q_for(y[k]), 0.25, DT)
-        out.append((sched.delay_s, *sched.update(0.25, DT)))
+        sched.observe(_q_for(y[k]), DT)
+        out.append((sched.delay_s, *sched.update(DT)))
         assert w > 0.0
     return out
 
