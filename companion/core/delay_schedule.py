@@ -47,15 +47,7 @@ from __future__ import annotations
 import math
 
 from companion.core.errors import ParameterError
-from companion.core.lag_compensation import DelayIdentifier, LagIdentifier, _bank_step, body_z_xy
-
-
-def _num(name: str, v, lo: float, hi: float, lo_open: bool = False) -> float:
-    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-    ok = ok and (v > lo if lo_open else v >= lo) and v <= hi
-    if not ok:
-        raise ParameterError(name, f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}]", v)
-    return float(v)
+from companion.core.lag_compensation import DelayIdentifier, LagIdentifier, _num, body_z_xy
 
 
 def phase_lag(k: float, omega_c: float, tau_s: float, delay_s: float) -> float:
@@ -135,31 +127,17 @@ class ValleyIdentifier(DelayIdentifier):
     shows: a pure delay turns the phase further there than a lag of the same low-frequency
     delay. ``update(u, y, tau_0, dt_s)``; ``tau_s``: the lag that goes with ``delay_s``."""
 
+    def _coefficients(self, dt_s: float, tau_s: float) -> None:
+        """Model ``j``'s step with its own lag ``max(tau_0 - D_j, TAU_FLOOR_S)``."""
+        super()._coefficients(dt_s, tau_s)
+        self._alphas = tuple(-math.expm1(-dt_s / max(tau_s - d, TAU_FLOOR_S))
+                             for d in self.candidates)
+
     def update(self, u, y, tau_s: float, dt_s: float) -> float:
-        ux, uy = u
-        mx, my = y
-        if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(mx) and math.isfinite(my)):
-            return self.delay_s
-        key = (dt_s, tau_s)
-        if key != self._key:
-            self._key = key
-            self._alphas = tuple(-math.expm1(-dt_s / max(tau_s - d, TAU_FLOOR_S))
-                                 for d in self.candidates)
-            self._lag_steps = tuple(int(round(d / dt_s)) for d in self.candidates)
-            self._forget = math.exp(-dt_s / self.window_s)
-        buf = self._u
-        buf.append((ux, uy))
-        n = len(buf)
-        keep_n = self._lag_steps[-1] + 1
-        if n > keep_n:
-            del buf[:n - keep_n]
-            n = keep_n
-        _bank_step(self, [(a, *(buf[-1 - k] if k < n else buf[0]))
-                          for a, k in zip(self._alphas, self._lag_steps)], ux, uy, mx, my)
-        if self._weight > 0.5 and n == keep_n:
-            self._estimate(dt_s)
-        self.tau_s = max(tau_s - self.delay_s, TAU_FLOOR_S)
-        return self.delay_s
+        """One step (``tau_s``: the lag-only fit's ``tau_0``); returns the estimate ``delay_s``."""
+        d = super().update(u, y, tau_s, dt_s)
+        self.tau_s = max(tau_s - d, TAU_FLOOR_S)
+        return d
 
 
 class DelaySchedule:

@@ -261,9 +261,7 @@ class DelayIdentifier:
         key = (dt_s, tau_s)
         if key != self._key:
             self._key = key
-            self._alpha = -math.expm1(-dt_s / tau_s) if tau_s > 0.0 else 1.0
-            self._lag_steps = tuple(int(round(d / dt_s)) for d in self.candidates)
-            self._forget = math.exp(-dt_s / self.window_s)
+            self._coefficients(dt_s, tau_s)
         buf = self._u
         buf.append((ux, uy))
         n = len(buf)
@@ -271,12 +269,18 @@ class DelayIdentifier:
         if n > keep_n:
             del buf[:n - keep_n]
             n = keep_n
-        a = self._alpha
-        _bank_step(self, [(a, *(buf[-1 - k] if k < n else buf[0])) for k in self._lag_steps],
-                   ux, uy, mx, my)
+        _bank_step(self, [(a, *(buf[-1 - k] if k < n else buf[0]))
+                          for a, k in zip(self._alphas, self._lag_steps)], ux, uy, mx, my)
         if self._weight > 0.5 and n == keep_n:
             self._estimate(dt_s)
         return self.delay_s
+
+    def _coefficients(self, dt_s: float, tau_s: float) -> None:
+        """Each model's step (all the lag ``tau_s``), its delay in steps, the forgetting."""
+        a = -math.expm1(-dt_s / tau_s) if tau_s > 0.0 else 1.0
+        self._alphas = (a,) * N_CANDIDATES
+        self._lag_steps = tuple(int(round(d / dt_s)) for d in self.candidates)
+        self._forget = math.exp(-dt_s / self.window_s)
 
     def _estimate(self, dt_s: float) -> None:
         err = self._err
