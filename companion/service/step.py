@@ -251,7 +251,7 @@ class ControlStep:
                 v = _plus(v, blend_r)
             rp, rv = ref.p, ref.v
             if sched is not None:
-                rp, rv = self._scheduled(rp, rv, p, v, q, ref.t, dt_s)
+                rp, rv = self._scheduled(rp, rv, p, v, q, ref.t, observe, dt_s)
             cmd = loop.update(rp, rv, ref.a, ref.yaw, p, v, dt_s, accel_offset=offset)
         else:
             if (lag.identify or lag.identify_delay) and math.isfinite(ref.t):   # identify
@@ -266,7 +266,7 @@ class ControlStep:
                 rp, rv, ra = tuple(_floats(rp)), tuple(_floats(rv)), tuple(_floats(ra))
             rp, rv, ra = lag.reference(rp, rv, ra, ref.j)
             if sched is not None:
-                rp, rv = self._scheduled(rp, rv, p, v, q, ref.t, dt_s)
+                rp, rv = self._scheduled(rp, rv, p, v, q, ref.t, observe, dt_s)
             cmd = loop.update(rp, rv, ra, ref.yaw, p, v, dt_s, accel_offset=offset)
         # |f| = thrust / m: the mass cancels in the normalised thrust
         thrust_norm = hover_norm * cmd.thrust_n / weight
@@ -303,11 +303,12 @@ class ControlStep:
         return setp, StepInfo(ref, cmd, q_target, thrust_norm, lag_v, force_v, state, blend_r,
                               sched_v)
 
-    def _scheduled(self, rp, rv, p, v, q, t: float, dt_s: float):
-        """The delay schedule's step (identification while tracking, ``k``, the reference moved
-        so that the loop sees ``k^2 e`` and ``k e_dot``)."""
+    def _scheduled(self, rp, rv, p, v, q, t: float, observe: bool, dt_s: float):
+        """The delay schedule's step: the identification while the autopilot flies the setpoints
+        (``observe``) on a reference with a time (the transition, the trajectory), ``k``, the
+        reference moved so that the loop sees ``k^2 e`` and ``k e_dot``."""
         sched = self.schedule
-        if math.isfinite(t):
+        if observe and math.isfinite(t):
             sched.observe(sp.unit4(q), dt_s)
         sched.update(dt_s)
         return sched.apply(rp, rv, p, v)
