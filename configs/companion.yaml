@@ -79,13 +79,13 @@ outer_loop:                 # options of the outer loop beyond the paper's law (
     crossover_hz: 0.74      # the gains' crossover behind the attitude lag (the whirl's frequency)
     delay_ref_s: 0.15       # the round trip the gains fly with as they are: k = 1 up to it
     k_min: 0.5              # lowest time scale
-    k_rate: 0.3             # fastest change of k, per s
+    k_rate: 1.0             # fastest change of k, per s
     vertical: false         # scale the down axis too (its rule with thrust_tau_s)
     attitude_tau_s: 0.25    # where the identification's lag-only fit starts
     thrust_tau_s: 0.05      # the thrust's own lag (motors)
     delay_max_s: 0.3        # the identified round trip's upper bound
-    identify_window_s: 5.0
-    delay_rate: 0.1         # s per s
+    identify_window_s: 2.0  # short: the whirl is to be caught in its first seconds
+    delay_rate: 0.5         # s per s
     min_excitation_deg: 1.0
 failsafe:
   position_max_age_s: 0.3   # stale telemetry: older than this -> level at hover thrust, then HOLD

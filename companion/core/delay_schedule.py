@@ -150,9 +150,9 @@ class DelaySchedule:
     ``attitude_tau_s`` is where the lag-only fit starts; ``thrust_tau_s`` the vertical's lag."""
 
     def __init__(self, crossover_hz: float = 0.74, delay_ref_s: float = 0.15, k_min: float = 0.5,
-                 k_rate: float = 0.3, vertical: bool = False, attitude_tau_s: float = 0.25,
+                 k_rate: float = 1.0, vertical: bool = False, attitude_tau_s: float = 0.25,
                  thrust_tau_s: float = 0.05, delay_max_s: float = 0.3,
-                 identify_window_s: float = 5.0, delay_rate: float = 0.1,
+                 identify_window_s: float = 2.0, delay_rate: float = 0.5,
                  min_excitation_deg: float = 1.0):
         self.crossover_hz = _num("crossover_hz", crossover_hz, 0.0, 20.0, lo_open=True)
         self.omega_c = 2.0 * math.pi * self.crossover_hz
