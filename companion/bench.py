@@ -295,7 +295,6 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
     import numpy as np
 
     from companion import scenario as sc
-    from companion.core.delay_schedule import DelaySchedule
     from companion.service import cli_fly
     from companion.service import recorder as rec
     from companion.service.machine import HOVER_FUSED, State
@@ -326,19 +325,14 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
     lag = cfg.lag_compensation if shipped else None
     observer = cfg.force_observer if shipped else None
     blend = cfg.velocity_blend if shipped else None
-    schedule = cfg.delay_schedule if shipped else None
     g = setup.vehicle.g
     control = ControlStep(pr.loop_ctl, setup.vehicle.mass_kg, g, cfg.limits,
                           setpoints=cfg.setpoints, inner_loop=cfg.inner_loop, attitude_loop=pr.att_loop,
                           lag=lag, force_observer=observer.build(g) if observer else None,
-                          velocity_blend=blend.build() if blend else None,
-                          delay_schedule=DelaySchedule(**schedule) if schedule else None)
+                          velocity_blend=blend.build() if blend else None)
     refs = FlightReference(setup.trajectory, cfg.step_s, min(flight_s, setup.trajectory.duration_s),
                            cfg.origin)
     refs.with_jerk = lag is not None
-    # (the delay schedule's three columns are not in the row: the shipped-options fixture of
-    # tests/unit/test_flight_step_reference.py predates them; at k = 1, as over this short
-    # flight, its setpoints are the step's without it to the bit)
     cols = rec.columns(pr.term_names, lag is not None, observer is not None)
     first = snap_at(0.0)
     refs.home = first.p.copy()
@@ -414,8 +408,7 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
             "trajectory": setup.trajectory_name, "rate_hz": 1.0 / cfg.step_s,
             "replayed_steps": len(snaps), "log_row": log_row,
             "outer_loop": {"force_observer": observer is not None, "lag_compensation": lag is not None,
-                           "velocity_blend": blend is not None},
-            "delay_schedule": schedule is not None}
+                           "velocity_blend": blend is not None}}
     return step, info
 
 
