@@ -28,15 +28,30 @@ gain file):
   airframe, MC_ROLL_P 4), in place of the simulator's own inner loop with its rate feed-forward.
   Drawn last in each condition; without the key nothing is drawn (the sets of the spread without
   it are the same as before it existed).
+- with :data:`FLIGHT_SPREAD` (the Z410's tuning since 2026-12-18) also the **autopilot's position
+  estimate** (``estimator``: the plant's EKF2-like estimator, :mod:`companion.core.estimator`,
+  with one of the plant scenarios' configurations, ``estimators``: the ``default`` scenario's
+  slow-wander loop, ``px4-sih``'s EKF2 structure, or none as on ArduPilot; condition ``i`` on run
+  ``i mod R`` of ``R`` takes kind ``(i + i // R) mod K``, so that each pass over the runs shifts
+  the kinds by one and ``R x K`` conditions fly each run with each kind) and its seed
+  (``estimator_seed``); the IAE of such a condition is against the estimate, as the plant's
+  flights are scored. FLIGHT_SPREAD also narrows the latency to the plant's (its 5 ms link, its
+  50 Hz position stream's sample-and-hold) and the steady wind to a light breeze (three of the
+  plant's four scenarios are still air). Drawn after everything else.
 
 The outer-loop options (:func:`outer_loop_spec`, ``evaluate(..., outer_loop=...)``): the force
 observer and the lag compensation of the flight service (configs/companion.yaml ``outer_loop``,
 read through the service's settings loader), as plain data so that a worker builds them fresh for
 each run; ``simulate(force_observer=..., lag_compensation=...)`` runs them in the position step.
-The velocity blend is not simulated: the simulator has no estimator, its telemetry velocity is
-the exact rate of its position (both through the same delay line), so the blend's residual, the
-low-passed position rate less the velocity, is about zero there; on the plant it corrects the
-estimator's velocity, which no condition here holds (docs/tuning.md).
+The velocity blend (``simulate(velocity_blend=...)``) is simulated on the conditions with an
+estimator (FLIGHT_SPREAD), where it corrects the estimate's velocity as on the plant; on those
+without one the telemetry velocity is the exact rate of the position (both through the same delay
+line), its residual about zero, and it is left out (docs/tuning.md).
+
+The score (``score`` of a condition, FLIGHT_SPREAD's ``"seen"``): the IAE against the position
+the position loop saw (latency old, the estimate's when there is one), as the plant's lockstep
+flights score (``estimate``); ``"estimate_now"``: against the estimate of the instant; absent or
+``"truth"``: against the true position, as before. All three are returned.
 
 The cost of a gain set on a condition (:func:`evaluate`): eq. 22's IAE summed over the axes
 (m s) plus ``effort_weight`` times the control effort ``integral |u|^2 dt`` of the position
@@ -67,6 +82,12 @@ DEFAULT_SPREAD: dict[str, Any] = {
 #: the spread of the vehicles that fly on an autopilot: DEFAULT_SPREAD and the autopilot's
 #: attitude response (module docstring)
 PLANT_SPREAD: dict[str, Any] = dict(DEFAULT_SPREAD, attitude_lag_s=[0.1, 0.3])
+#: PLANT_SPREAD as the plant flies (module docstring): the autopilot's estimate, taken in turn
+#: from the plant scenarios whose ``estimator`` section is named (None: no estimator, the truth),
+#: the plant's latency and a light breeze
+FLIGHT_SPREAD: dict[str, Any] = dict(PLANT_SPREAD, latency_s=[0.003, 0.01], wind_n=[0.0, 1.0],
+                                     attitude_lag_s=[0.12, 0.28],
+                                     estimators=["default", "px4-sih", None], score="seen")
 DIVERGED_COST = 1.0e6
 #: the control-effort weight (s^4: m^2/s^3 -> m s) of the default cost; on the paper vehicle
 #: it makes the effort term 5-10 % of the cost (IAE about 1000 m s, effort 2000-4000 m^2/s^3)
@@ -134,7 +155,26 @@ def draw_conditions(vehicle_mapping: Mapping[str, Any], runs: list[tuple[dict, M
                     "draw": draw})
         if spread.get("attitude_lag_s"):
             out[-1]["attitude_lag_s"] = att_lag
+        if spread.get("estimators"):
+            kinds = spread["estimators"]
+            kind = kinds[(i + i // len(runs)) % len(kinds)]     # each run with each kind in turn
+            est_seed = int(rng.integers(0, 2 ** 31 - 1))
+            draw.update(estimator=kind, estimator_seed=est_seed)
+            if kind is not None:
+                out[-1].update(estimator=estimator_config(kind), estimator_seed=est_seed)
+        if spread.get("score"):
+            out[-1]["score"] = spread["score"]
     return out
+
+
+def estimator_config(scenario: str) -> dict:
+    """The plant scenario ``scenario``'s (configs/scenarios/) ``estimator`` section over the
+    estimator's defaults (:data:`companion.core.estimator.DEFAULTS`), as plain data."""
+    from companion import config
+    from companion.core.estimator import DEFAULTS
+
+    data = config.load_yaml(config.resolve_preset("scenarios", scenario)) or {}
+    return {**DEFAULTS, **dict(data.get("estimator") or {})}
 
 
 def worker_id() -> str:
@@ -164,7 +204,8 @@ def control_effort(result) -> float:
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(result.t)))
 
 
-#: the outer-loop options the simulator runs (the velocity blend is not among them: module docstring)
+#: the outer-loop options the simulator runs on every condition (the velocity blend, on those with
+#: an estimator, is not among them: module docstring)
 SIMULATED_OPTIONS = ("force_observer", "lag_compensation")
 
 
@@ -192,19 +233,25 @@ def outer_loop_spec(mode: str, settings_path=None) -> dict | None:
         name = Path(path).resolve().relative_to(st.CONFIG_DIR.resolve().parent).as_posix()
     except ValueError:          # hold a worktree's or a machine's directory)
         name = str(path)
+    vb = st.velocity_blend(data)
     return {"force_observer": fo.as_dict() if fo is not None else None, "lag_compensation": lc,
-            "velocity_blend": st.velocity_blend(data) is not None, "settings": name}
+            "velocity_blend": vb is not None, "settings": name,
+            "velocity_blend_config": vb.as_dict() if vb is not None else None}
 
 
-def outer_loop_objects(spec: Mapping[str, Any] | None) -> dict:
+def outer_loop_objects(spec: Mapping[str, Any] | None, estimator: bool = False) -> dict:
     """``simulate``'s keyword arguments for an :func:`outer_loop_spec` (fresh objects: the lag
-    compensation keeps state)."""
+    compensation keeps state). ``estimator``: the condition has one, so the velocity blend (when
+    the service flies it) is simulated too; without one its residual is zero and it is not."""
     if not spec:
         return {}
     from companion.core.force_observer import ForceObserverConfig
     from companion.core.lag_compensation import LagCompensation
+    from companion.core.velocity_blend import VelocityBlendConfig
 
     out = {}
+    if estimator and spec.get("velocity_blend_config") is not None:
+        out["velocity_blend"] = VelocityBlendConfig(**spec["velocity_blend_config"]).build()
     if spec.get("force_observer") is not None:
         out["force_observer"] = ForceObserverConfig(**spec["force_observer"])
     if spec.get("lag_compensation") is not None:
@@ -219,12 +266,18 @@ def evaluate(condition: Mapping[str, Any], position: Mapping[str, Any], attitude
     """The cost of one gain set (position and attitude controller specs, loop settings) on one
     condition: ``{"cost", "iae", "effort", "itae", "diverged", "index", "worker"}``.
     ``outer_loop``: an :func:`outer_loop_spec` (None: no options, the paper's loop)."""
-    from companion.core import simulate as sim
+    from companion.core import metrics, simulate as sim
     from companion.core import trajectories
     from companion.core.vehicle import VehicleParams
 
     vehicle = VehicleParams.from_mapping(condition["vehicle"])
     traj = trajectories.build(condition["trajectory"])
+    est = None
+    if condition.get("estimator"):
+        from companion.core.estimator import Estimator
+
+        est = Estimator(dict(condition["estimator"]),
+                        np.random.default_rng(int(condition["estimator_seed"])))
     out = {"index": int(condition["index"]), "worker": worker_id()}
     try:
         r = sim.simulate(vehicle, traj, position, attitude, condition["disturbance"],
@@ -232,14 +285,19 @@ def evaluate(condition: Mapping[str, Any], position: Mapping[str, Any], attitude
                          seed=int(condition["seed"]), loop=loop,
                          latency_s=float(condition.get("latency_s", 0.0)),
                          attitude_lag_s=float(condition.get("attitude_lag_s", 0.0)),
-                         **outer_loop_objects(outer_loop))
+                         estimator=est, **outer_loop_objects(outer_loop, est is not None))
     except sim.SimulationDiverged as e:
         return {**out, "cost": DIVERGED_COST, "iae": math.nan, "effort": math.nan,
                 "itae": math.nan, "diverged": f"at {e.t_s:.2f} s: {e.reason}"}
-    iae = float(r.metrics.iae_total)
+    iae_truth = float(r.metrics.iae_total)
+    iae_now = (iae_truth if est is None else
+               float(metrics.tracking_metrics(r.t, r.p_ref, r.p_est).iae_total))
+    iae_seen = float(metrics.tracking_metrics(r.t, r.p_ref, r.p_seen).iae_total)
+    iae = {"truth": iae_truth, "estimate_now": iae_now, "seen": iae_seen}[condition.get("score", "truth")]
     effort = control_effort(r)
     cost = iae + effort_weight * effort
     res = {**out, "cost": cost, "iae": iae, "effort": effort, "itae": itae(r.t, r.error),
+           "iae_truth": iae_truth, "iae_estimate_now": iae_now, "iae_seen": iae_seen,
            "diverged": None}
     if not math.isfinite(cost):
         res.update(cost=DIVERGED_COST, diverged="non-finite cost")

@@ -99,34 +99,34 @@ TRAINING = {
                         "yaw": "constant", "yaw_deg": 0.0, "start_m": [0.0, 0.0, 0.0]},
          "disturbance": "paper", "seed": 102},
     ],
+    # the Z410's runs as the plant's flights are (since 2026-12-18; the runs of before, with the
+    # paper's square-wave disturbance and a steady wind, ranked stiff gains first where the plant
+    # ranks them last: docs/tuning.md, "A set that ranks as the plant does"): two in still air
+    # (the plant's default, px4-sih and ardupilot scenarios), one in gusts (its windy scenario);
+    # other radii, speeds, senses and phases than the test spiral's (5 m, 0.5 rad/s, phase 0)
     "z410": [
-        {"trajectory": {"kind": "spiral", "frame": "paper", "center_m": [0.0, 0.0],
-                        "radius_m": 3.0, "omega_rad_s": 0.7, "z0_m": 3.0,
-                        "climb_rate_m_s": 0.2, "phase_deg": 90.0, "duration_s": 30.0,
-                        "yaw": "constant", "yaw_deg": 0.0, "ramp_s": 2.0},
-         "disturbance": "paper", "seed": 101},
-        {"trajectory": {"kind": "spiral", "frame": "paper", "center_m": [0.0, 0.0],
-                        "radius_m": 7.0, "omega_rad_s": -0.4, "z0_m": 4.0,
-                        "climb_rate_m_s": 0.1, "phase_deg": -30.0, "duration_s": 30.0,
-                        "yaw": "constant", "yaw_deg": 0.0, "ramp_s": 2.0},
-         # a steady wind, so that the search sees what an integral is for (the square wave of
-         # the paper disturbance changes sign every 2-5 s and does not reward it)
-         "disturbance": "constant-wind", "seed": 102},
-        # tracking without the paper's disturbance (the Monte-Carlo set's steady wind only): what
-        # the vehicle's flights on the plant measure; another radius, speed and phase than the
-        # test spiral's
         {"trajectory": {"kind": "spiral", "frame": "paper", "center_m": [0.0, 0.0],
                         "radius_m": 4.0, "omega_rad_s": 0.6, "z0_m": 2.5,
                         "climb_rate_m_s": 0.15, "phase_deg": 45.0, "duration_s": 30.0,
                         "yaw": "constant", "yaw_deg": 0.0, "ramp_s": 2.0},
          "disturbance": "none", "seed": 103},
+        {"trajectory": {"kind": "spiral", "frame": "paper", "center_m": [0.0, 0.0],
+                        "radius_m": 6.0, "omega_rad_s": -0.45, "z0_m": 3.0,
+                        "climb_rate_m_s": 0.2, "phase_deg": 200.0, "duration_s": 30.0,
+                        "yaw": "constant", "yaw_deg": 0.0, "ramp_s": 2.0},
+         "disturbance": "none", "seed": 104},
+        {"trajectory": {"kind": "spiral", "frame": "paper", "center_m": [0.0, 0.0],
+                        "radius_m": 3.5, "omega_rad_s": 0.55, "z0_m": 3.5,
+                        "climb_rate_m_s": 0.1, "phase_deg": -100.0, "duration_s": 30.0,
+                        "yaw": "constant", "yaw_deg": 0.0, "ramp_s": 2.0},
+         "disturbance": "gusts", "seed": 105},
     ],
 }
 
 #: the spread of the Monte-Carlo conditions per vehicle: the Z410 flies on an autopilot, so its set
 #: holds the autopilot's attitude response (montecarlo.PLANT_SPREAD); the paper's vehicle is the
 #: simulator's own (Table 2)
-SPREAD = {"paper": montecarlo.DEFAULT_SPREAD, "z410": montecarlo.PLANT_SPREAD}
+SPREAD = {"paper": montecarlo.DEFAULT_SPREAD, "z410": montecarlo.FLIGHT_SPREAD}
 
 #: the outer-loop options each vehicle is tuned with (``--outer-loop``): the Z410 flies with the
 #: flight service's options as configs/companion.yaml ships them (force observer, lag
@@ -562,7 +562,8 @@ def _outer_loop_record(spec: dict | None) -> dict:
         return {"mode": "off"}
     return {"mode": "shipped", "settings": spec["settings"],
             "simulated": {k: spec[k] for k in montecarlo.SIMULATED_OPTIONS},
-            "velocity_blend": ("on in the service, not simulated (no estimator)"
+            "velocity_blend": ("on in the service; simulated on the conditions with an estimator, "
+                               "not simulated on those without (its residual is zero there)"
                                if spec["velocity_blend"] else "off")}
 
 
@@ -571,7 +572,7 @@ def _outer_loop_line(spec: dict | None) -> str:
         return "off (the paper's loop: no force observer, no lag compensation, no velocity blend)"
     on = [k.replace("_", " ") for k in montecarlo.SIMULATED_OPTIONS if spec[k] is not None]
     return (f"shipped ({spec['settings']} outer_loop): {', '.join(on) or 'none'} simulated"
-            + ("; the velocity blend, on in the service, is not (no estimator in the simulator)"
+            + ("; the velocity blend, on in the service, on the conditions with an estimator"
                if spec["velocity_blend"] else ""))
 
 
@@ -626,7 +627,8 @@ def tune(vehicle_name: str, design: str, search_args: dict, log=print) -> dict:
                        search_args.pop("duration_s"))
     for c in conds:
         log(f"    condition {c['index']}: seed {c['seed']}, {c['duration_s']:g} s, "
-            + ", ".join(f"{k} {v:.3g}" for k, v in c["draw"].items()))
+            + ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+                        for k, v in c["draw"].items()))
     search = Search(vehicle_name, conds, att, loop, log=log, mc=mc, **search_args)
     log(f"    outer-loop options: {_outer_loop_line(search.outer_loop)}")
     ulim = POS_OUTPUT_LIMIT[vehicle_name]
@@ -936,8 +938,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--outer-loop", choices=("shipped", "off"), default=None,
                     help="the flight service's outer-loop options in the simulations (tuning and "
                          "--evaluate): shipped = configs/companion.yaml's outer_loop (force "
-                         "observer, lag compensation; the velocity blend is not simulated), off = "
-                         "the paper's loop [z410: shipped, paper: off]")
+                         "observer, lag compensation; the velocity blend on the conditions with an "
+                         "estimator), off = the paper's loop [z410: shipped, paper: off]")
     ap.add_argument("--no-incumbent", action="store_true",
                     help="do not enqueue the shipped gains (configs/gains/) as each search's "
                          "first trial")

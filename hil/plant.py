@@ -18,7 +18,7 @@ loops run, with the disturbance's wind force and control noise sampled; the rate
 run every step; the model takes one RK4 step; telemetry due is encoded and queued on the downlink.
 
 The onboard estimate is the truth, or, with the scenario's ``estimator`` on (``default`` and
-``px4-sih``), the truth plus an EKF2-like slow wander of the position (:mod:`hil.estimator`): the
+``px4-sih``), the truth plus an EKF2-like slow wander of the position (:mod:`companion.core.estimator`): the
 onboard cascade and the telemetry both see that estimate, the truth CSV keeps the truth. The
 scenario's sensor noise is added on top of what is sent to the companion.
 """
@@ -33,7 +33,7 @@ from companion.core import quaternion as quat
 from companion.core.mixer import Mixer
 from companion.core.quadrotor import Quadrotor
 from hil.battery import Battery
-from hil.estimator import Estimator
+from companion.core.estimator import Estimator
 from hil.link import FaultyLink, LinkFaults
 from hil.params import ARDUPILOT_PARAMS, PX4_PARAMS, ParamTable
 from hil.px4_control import Cascade, authority_warning

@@ -27,7 +27,7 @@ Keys (all optional; ``docs/plant.md`` has the full table)::
                 ekf_tilt_gain_rad_s_m: 0.00118,
                 attitude_drift_deg: [1, 1, 3], attitude_drift_tau_s: [3, 3, 10],
                 attitude_bias_deg: [0, 0, 0]}
-                                     # hil/estimator.py: PX4 EKF2-like wander of the position
+                                     # companion/core/estimator.py: PX4 EKF2-like wander of the position
     gps: {fix_at_s: 0.0, lost_at_s: null, lost_duration_s: null}
     px4: {allocation: torque_authority, gyro_cutoff_hz: 0, dgyro_cutoff_hz: 0,
           yaw_torque_cutoff_hz: 0}      # geometry: PX4's control allocation (hil/px4_allocation.py)
@@ -49,6 +49,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.config import ConfigError, Field, load_yaml, resolve_preset, validate
+from companion.core.estimator import DEFAULTS as _EST
 from hil.params import ARDUPILOT_PARAMS, PX4_PARAMS
 from hil.telemetry import DEFAULT_RATES_HZ
 from pymavlink.dialects.v20 import common as mavlink
@@ -82,44 +83,44 @@ SCENARIO_SCHEMA: dict = {
         "gyro_rad_s": Field(float, min=0.0, max=5.0, default=0.0, doc="std dev per axis"),
     },
     "estimator": {
-        "enabled": Field(bool, default=False,
-                         doc="an EKF-like position estimate (hil/estimator.py) instead of the truth"),
-        "gps_rate_hz": Field(float, min=1.0, max=50.0, default=10.0, doc="GPS sample rate"),
-        "gps_noise_m": Field(float, min=0.0, max=10.0, default=0.05, doc="GPS white noise, std per axis"),
-        "gps_drift_m": Field(list, length=2, item=Field(float, min=0.0, max=20.0), default=[0.125, 0.22],
+        "enabled": Field(bool, default=_EST["enabled"],
+                         doc="an EKF-like position estimate (companion/core/estimator.py) instead of the truth"),
+        "gps_rate_hz": Field(float, min=1.0, max=50.0, default=_EST["gps_rate_hz"], doc="GPS sample rate"),
+        "gps_noise_m": Field(float, min=0.0, max=10.0, default=_EST["gps_noise_m"], doc="GPS white noise, std per axis"),
+        "gps_drift_m": Field(list, length=2, item=Field(float, min=0.0, max=20.0), default=_EST["gps_drift_m"],
                              doc="[north, east] std of the GPS's slow wander (Gauss-Markov)"),
-        "gps_drift_tau_s": Field(float, min=0.1, max=1e4, default=7.0, doc="its correlation time"),
-        "baro_rate_hz": Field(float, min=1.0, max=200.0, default=20.0, doc="baro sample rate"),
-        "baro_noise_m": Field(float, min=0.0, max=10.0, default=0.1, doc="baro white noise, std"),
-        "baro_drift_m": Field(float, min=0.0, max=20.0, default=0.45, doc="std of the baro's slow wander"),
-        "baro_drift_tau_s": Field(float, min=0.1, max=1e4, default=18.0, doc="its correlation time"),
-        "fusion": Field(str, choices=("loop", "ekf2"), default="loop",
+        "gps_drift_tau_s": Field(float, min=0.1, max=1e4, default=_EST["gps_drift_tau_s"], doc="its correlation time"),
+        "baro_rate_hz": Field(float, min=1.0, max=200.0, default=_EST["baro_rate_hz"], doc="baro sample rate"),
+        "baro_noise_m": Field(float, min=0.0, max=10.0, default=_EST["baro_noise_m"], doc="baro white noise, std"),
+        "baro_drift_m": Field(float, min=0.0, max=20.0, default=_EST["baro_drift_m"], doc="std of the baro's slow wander"),
+        "baro_drift_tau_s": Field(float, min=0.1, max=1e4, default=_EST["baro_drift_tau_s"], doc="its correlation time"),
+        "fusion": Field(str, choices=("loop", "ekf2"), default=_EST["fusion"],
                         doc="loop: a fixed second-order loop on the position samples; ekf2: EKF2's "
                             "structure (prediction on the estimated attitude, GPS velocity fused)"),
-        "fusion_bandwidth_rad_s": Field(float, min=0.05, max=20.0, default=0.5,
+        "fusion_bandwidth_rad_s": Field(float, min=0.05, max=20.0, default=_EST["fusion_bandwidth_rad_s"],
                                         doc="loop: natural frequency of the correction loop"),
         "gps_vel_noise_m_s": Field(list, length=3, item=Field(float, min=0.0, max=10.0),
-                                   default=[0.06, 0.077, 0.158],
+                                   default=_EST["gps_vel_noise_m_s"],
                                    doc="ekf2: GPS velocity white noise [north, east, down] (SIH's)"),
-        "accel_noise_m_s2": Field(list, length=3, item=Field(float, min=0.0, max=50.0), default=[0.0, 0.0, 0.0],
+        "accel_noise_m_s2": Field(list, length=3, item=Field(float, min=0.0, max=50.0), default=_EST["accel_noise_m_s2"],
                                   doc="ekf2: accelerometer white noise [x, y, z] body, std per IMU sample"),
-        "imu_rate_hz": Field(float, min=10.0, max=10000.0, default=250.0, doc="ekf2: the IMU's sample rate"),
-        "ekf_gps_pos_noise_m": Field(float, min=0.01, max=100.0, default=0.9,
+        "imu_rate_hz": Field(float, min=10.0, max=10000.0, default=_EST["imu_rate_hz"], doc="ekf2: the IMU's sample rate"),
+        "ekf_gps_pos_noise_m": Field(float, min=0.01, max=100.0, default=_EST["ekf_gps_pos_noise_m"],
                                      doc="ekf2: GPS position std EKF2 assumes, max(EKF2_GPS_P_NOISE, eph)"),
-        "ekf_gps_vel_noise_m_s": Field(float, min=0.01, max=100.0, default=0.4,
+        "ekf_gps_vel_noise_m_s": Field(float, min=0.01, max=100.0, default=_EST["ekf_gps_vel_noise_m_s"],
                                        doc="ekf2: GPS velocity std EKF2 assumes, max(EKF2_GPS_V_NOISE, s_variance)"),
-        "ekf_baro_noise_m": Field(float, min=0.01, max=100.0, default=3.5, doc="ekf2: EKF2_BARO_NOISE"),
+        "ekf_baro_noise_m": Field(float, min=0.01, max=100.0, default=_EST["ekf_baro_noise_m"], doc="ekf2: EKF2_BARO_NOISE"),
         "ekf_process_noise_m2_s3": Field(list, length=3, item=Field(float, min=1e-7, max=10.0),
-                                         default=[6e-3, 6e-3, 2e-3],
+                                         default=_EST["ekf_process_noise_m2_s3"],
                                          doc="ekf2: velocity process noise density per axis"),
-        "ekf_tilt_gain_rad_s_m": Field(float, min=0.0, max=0.1, default=0.00118,
+        "ekf_tilt_gain_rad_s_m": Field(float, min=0.0, max=0.1, default=_EST["ekf_tilt_gain_rad_s_m"],
                                        doc="ekf2: attitude correction per GPS velocity innovation"),
-        "attitude_drift_deg": Field(list, length=3, item=Field(float, min=0.0, max=30.0), default=[1.0, 1.0, 3.0],
+        "attitude_drift_deg": Field(list, length=3, item=Field(float, min=0.0, max=30.0), default=_EST["attitude_drift_deg"],
                                     doc="[roll, pitch, yaw] std of the attitude estimate's wander"),
-        "attitude_bias_deg": Field(list, length=3, item=Field(float, min=-30.0, max=30.0), default=[0.0, 0.0, 0.0],
+        "attitude_bias_deg": Field(list, length=3, item=Field(float, min=-30.0, max=30.0), default=_EST["attitude_bias_deg"],
                                    doc="[roll, pitch, yaw] constant error of the attitude estimate"),
         "attitude_drift_tau_s": Field(list, length=3, item=Field(float, min=0.1, max=1e4),
-                                      default=[3.0, 3.0, 10.0], doc="their correlation times"),
+                                      default=_EST["attitude_drift_tau_s"], doc="their correlation times"),
     },
     "px4": {
         "allocation": Field(str, choices=("torque_authority", "geometry"), default="torque_authority",

@@ -56,10 +56,33 @@ estimate forward (``accel_offset``; frozen on a step after a position-loop limit
 estimate is recorded (``SimResult.force_obs``, nan when off).
 
 Pure: no files, no clocks; randomness only from the disturbance, seeded with ``seed`` (recorded in
-the result). ``lag_compensation`` (a :class:`~companion.core.lag_compensation.LagCompensation`,
+the result, and the estimator's own generator when one is given). ``lag_compensation`` (a :class:`~companion.core.lag_compensation.LagCompensation`,
 default None: off) runs in the position step as in the flight service (identification on the
 vehicle's attitude, prediction with no telemetry age, the lead from the trajectory's ``jerk_f``);
-it is reset at the start. The inner loops run on plain floats (the model's ``step_flat`` and the mixer's
+it is reset at the start.
+
+The autopilot's position estimate (``estimator``, an :class:`~companion.core.estimator.Estimator`,
+default None: the companion sees the true state, the simulator as it was): on the vehicle the
+companion is sent EKF2's estimate, which wanders slowly about the truth, and the autopilot flies
+its attitude on its estimated attitude. With an estimator it is advanced at each position step
+(``update(t, dt_pos, v_true, q_true)``, from the true state of that instant); the position loop,
+the rate feed-forward, the force observer and the lag compensation see the delayed state (above)
+plus the estimate's error of now (``p + error_p``, ``v + error_v``, ``q (x) error_q``: the error's
+change over a few tens of milliseconds is negligible next to its correlation time of seconds),
+and the attitude loop, standing in for the autopilot that steers its estimated attitude onto the
+setpoint, tracks ``q_d (x) error_q*``. The estimate of the position now is recorded
+(``SimResult.p_est``; empty when off), and so is the position the position loop saw
+(``SimResult.p_seen``: delayed, and with the estimate's error when on): the plant's flights
+(``python -m hil lockstep``) are scored against the position the companion has.
+
+``velocity_blend`` (a :class:`~companion.core.velocity_blend.VelocityBlend`, default None: off)
+runs in the position step as in the flight service (``companion/service/step.py``): on the
+position and velocity the position loop sees, each position step a fresh sample, its residual
+added to the velocity the loop acts on (after the lag compensation's prediction when that is on),
+the force observer keeping the telemetry's velocity; it is reset at the start. Without an
+estimator its residual is about zero (the velocity is the exact rate of the position).
+
+The inner loops run on plain floats (the model's ``step_flat`` and the mixer's
 ``rotor_speeds_f``); numpy arrays are built once at the end.
 """
 from __future__ import annotations
@@ -200,6 +223,10 @@ class SimResult:
     attitude_lag_s: float = 0.0      # the autopilot attitude response's lag (0: off)
     # (N, 3) the force observer's estimate (its negative is fed forward), m/s^2; nan: off
     force_obs: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    # (N, 3) the autopilot's estimate of the position (truth + the estimator's error), m; (0, 3): off
+    p_est: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    # (N, 3) the position the position loop acted on (latency_s old; the estimate's when on), m
+    p_seen: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @property
     def error(self) -> np.ndarray:
@@ -264,6 +291,14 @@ def _attitude_lag_step(q_f, q_d, tau_s: float, dt_s: float, rx: float, ry: float
     return (w * m, x * m, y * m, z * m), (wx, wy, wz)
 
 
+def _mul_conj(a, b) -> tuple[float, float, float, float]:
+    """``a (x) b*`` of two unit quaternions [w, x, y, z] (Hamilton), as floats."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b[0], -b[1], -b[2], -b[3]
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
 def _ratio(fast: float, slow: float, what: str) -> int:
     r = fast / slow
     n = int(round(r))
@@ -290,7 +325,7 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
              loop: Mapping[str, Any] | LoopSettings | None = None, start_m=None,
              ground_z_m: float | None = 0.0, diverge_error_m: float = DIVERGE_ERROR_M,
              lag_compensation=None, latency_s: float = 0.0, force_observer=None,
-             attitude_lag_s: float = 0.0) -> SimResult:
+             attitude_lag_s: float = 0.0, estimator=None, velocity_blend=None) -> SimResult:
     """Fly ``trajectory`` with the two controllers on ``vehicle``; see the module docstring.
 
     ``disturbance``: a disturbance-file mapping (built here with ``seed``), a built
@@ -301,6 +336,8 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
     whole physics steps (module docstring).
     ``force_observer``: a ``ForceObserverConfig`` (module docstring) or None.
     ``attitude_lag_s``: the autopilot's attitude response (s, >= 0; 0: off), module docstring.
+    ``estimator``: the autopilot's position estimate (a fresh ``Estimator``; module docstring) or None.
+    ``velocity_blend``: a ``VelocityBlend`` (module docstring) or None.
     Raises ``ValueError`` for bad arguments, :class:`SimulationDiverged` if the vehicle diverges.
     """
     if duration_s is None:
@@ -342,6 +379,10 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
     mixer = Mixer(vehicle)
     model = Quadrotor(vehicle, ground_z_m=ground_z_m)
     obs = None if force_observer is None else force_observer.build(vehicle.g)
+    est = estimator
+    blend = velocity_blend
+    if blend is not None:
+        blend.reset()
     weight = vehicle.mass_kg * vehicle.g
 
     p0 = _start_point(trajectory, start_m)
@@ -352,7 +393,7 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
     rec: dict[str, list] = {k: [] for k in (
         "t", "p_ref", "v_ref", "a_ref", "yaw_ref", "p", "v", "q", "omega", "q_d", "thrust_n",
         "accel_cmd", "torque_nm", "rotors", "wind", "noise_pos", "noise_att", "sat", "att_sat",
-        "force_obs")}
+        "force_obs", "p_est", "p_seen")}
     pos_terms: dict[str, list] = {}
     att_terms: dict[str, list] = {}
 
@@ -371,6 +412,8 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
     def result(rows: int) -> SimResult:
         arr = {k: np.array(v[:rows], dtype=float) for k, v in rec.items() if k not in ("sat", "att_sat")}
         lag_rows = {k: arr.pop(k) for k in ("lag_tau_s", "lag_horizon_s") if k in arr}
+        p_est = arr.pop("p_est").reshape(-1, 3)
+        p_seen = arr.pop("p_seen").reshape(-1, 3)
         tt = arr["t"]
         m = metrics.tracking_metrics(tt, arr["p_ref"], arr["p"])
         return SimResult(
@@ -391,7 +434,7 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
             off_grid_steps={"position": int(pos_ctrl.off_grid_steps),
                             "attitude": int(att_ctrl.off_grid_steps)},
             lag_compensation=lag_rows, latency_s=n_lat / float(physics_hz),
-            attitude_lag_s=att_lag)
+            attitude_lag_s=att_lag, p_est=p_est, p_seen=p_seen)
 
     # the reference, and (with feed-forward) the body rate of the attitude that realises the
     # reference acceleration alone (differential flatness), differenced over one position step
@@ -425,6 +468,13 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
         t = k * dt_pos
         ref = refs[k]
         xs = x if seen_line is None else seen_line[seen_head]    # what the companion sees
+        if est is not None:     # ... as the autopilot estimates it (module docstring)
+            if k > 0:
+                est.update(t, dt_pos, x[3:6], x[6:10])
+            ep, ev = est.error_p, est.error_v
+            xs = ((xs[0] + ep[0], xs[1] + ep[1], xs[2] + ep[2], xs[3] + ev[0], xs[4] + ev[1],
+                   xs[5] + ev[2]) + tuple(est.attitude(xs[6:10])) + tuple(xs[10:]))
+            rec["p_est"].append((x[0] + ep[0], x[1] + ep[1], x[2] + ep[2]))
         wff = (None if omega_ffs_earth[k] is None or q_f is not None
                else feedforward_body(xs[6:10], omega_ffs_earth[k], rate_max))
         p = x[0:3]
@@ -446,13 +496,21 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
             offset = (nx - force[0], ny - force[1], nz - force[2])
         else:
             offset = npos
+        vs = xs[3:6]
+        if blend is not None:       # the residual, added to the velocity the loop acts on
+            blend.update(xs[0:3], vs, dt_pos, True)
+            br = (blend.rx, blend.ry, blend.rz)
+            if lag is None:
+                vs = (vs[0] + br[0], vs[1] + br[1], vs[2] + br[2])
         try:
             if lag is None:
-                cmd = ploop.update(ref.p, ref.v, ref.a, ref.yaw, xs[0:3], xs[3:6], dt_pos,
+                cmd = ploop.update(ref.p, ref.v, ref.a, ref.yaw, xs[0:3], vs, dt_pos,
                                    accel_offset=offset, q=xs[6:10])
             else:
                 lag.observe(tuple(xs[6:10]), dt_pos)
-                pp, vp = lag.predict(tuple(xs[0:3]), tuple(xs[3:6]), 0.0, dt_pos)
+                pp, vp = lag.predict(tuple(xs[0:3]), tuple(vs), 0.0, dt_pos)
+                if blend is not None:
+                    vp = (vp[0] + br[0], vp[1] + br[1], vp[2] + br[2])
                 rp, rv, ra = lag.reference(tuple(ref.p.tolist()), tuple(ref.v.tolist()),
                                            tuple(ref.a.tolist()), None if jerk_f is None else jerk_f(t))
                 cmd = ploop.update(rp, rv, ra, ref.yaw, pp, vp, dt_pos, accel_offset=offset, q=xs[6:10])
@@ -465,6 +523,8 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
         fwx, fwy, fwz = wind.tolist()
         qd = cmd.q_d_f
         thrust = cmd.thrust_n
+        # the attitude the autopilot steers the vehicle to: its estimated attitude onto q_d
+        qd_ap = qd if est is None else _mul_conj(qd, est.error_q)
 
         rec["t"].append(t)
         rec["p_ref"].append(ref.p)
@@ -472,6 +532,7 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
         rec["a_ref"].append(ref.a)
         rec["yaw_ref"].append(ref.yaw)
         rec["p"].append(p)
+        rec["p_seen"].append(xs[0:3])
         rec["v"].append(v)
         rec["q"].append(x[6:10])
         rec["omega"].append(x[10:13])
@@ -501,9 +562,9 @@ def simulate(vehicle: VehicleParams, trajectory, position_ctrl_spec: Mapping[str
             na = att_noise(ta, dt_att).tolist() if noisy else _ZERO3
             try:
                 if q_f is None:
-                    tx, ty, tz = torque_f(qd, x[6:10], x[10:13], dt_att, na, wff)
+                    tx, ty, tz = torque_f(qd_ap, x[6:10], x[10:13], dt_att, na, wff)
                 else:
-                    q_f, w_f = _attitude_lag_step(q_f, qd, att_lag, dt_att, rx_max, ry_max, rz_max)
+                    q_f, w_f = _attitude_lag_step(q_f, qd_ap, att_lag, dt_att, rx_max, ry_max, rz_max)
                     wff_f = feedforward_body(x[6:10], _rotate_f(q_f, *w_f), rate_max)
                     tx, ty, tz = torque_f(q_f, x[6:10], x[10:13], dt_att, na, wff_f)
             except ValueError as e:
