@@ -31,13 +31,16 @@ gain file):
 - with :data:`FLIGHT_SPREAD` (the Z410's tuning since 2026-12-18) also the **autopilot's position
   estimate** (``estimator``: the plant's EKF2-like estimator, :mod:`companion.core.estimator`,
   with one of the plant scenarios' configurations, ``estimators``: the ``default`` scenario's
-  slow-wander loop, ``px4-sih``'s EKF2 structure, or none as on ArduPilot; condition ``i`` on run
+  slow-wander loop, ``px4-sih``'s EKF2 structure, or ``"none"`` as on ArduPilot; condition ``i`` on run
   ``i mod R`` of ``R`` takes kind ``(i + i // R) mod K``, so that each pass over the runs shifts
   the kinds by one and ``R x K`` conditions fly each run with each kind) and its seed
-  (``estimator_seed``); the IAE of such a condition is against the estimate, as the plant's
-  flights are scored. FLIGHT_SPREAD also narrows the latency to the plant's (its 5 ms link, its
-  50 Hz position stream's sample-and-hold) and the steady wind to a light breeze (three of the
-  plant's four scenarios are still air). Drawn after everything else.
+  (``estimator_seed``), and the personality's attitude response (``attitude_lag_by_estimator``:
+  PX4's ``1 / MC_ROLL_P`` of the plant scenario, +-15 %, drawn in place of ``attitude_lag_s``'s);
+  its IAE is against the position the loop saw (``score``, below), as the plant's flights are
+  scored. FLIGHT_SPREAD also narrows the latency to the plant's (the lockstep flights' 5 ms link:
+  the lag compensation predicts over the age of the message once it has arrived) and the steady
+  wind to a light breeze (three of the plant's four scenarios are still air). Drawn after
+  everything else.
 
 The outer-loop options (:func:`outer_loop_spec`, ``evaluate(..., outer_loop=...)``): the force
 observer and the lag compensation of the flight service (configs/companion.yaml ``outer_loop``,
@@ -85,9 +88,12 @@ PLANT_SPREAD: dict[str, Any] = dict(DEFAULT_SPREAD, attitude_lag_s=[0.1, 0.3])
 #: PLANT_SPREAD as the plant flies (module docstring): the autopilot's estimate, taken in turn
 #: from the plant scenarios whose ``estimator`` section is named (None: no estimator, the truth),
 #: the plant's latency and a light breeze
-FLIGHT_SPREAD: dict[str, Any] = dict(PLANT_SPREAD, latency_s=[0.003, 0.01], wind_n=[0.0, 1.0],
-                                     attitude_lag_s=[0.12, 0.28],
-                                     estimators=["default", "px4-sih", None], score="seen")
+FLIGHT_SPREAD: dict[str, Any] = dict(
+    PLANT_SPREAD, latency_s=[0.003, 0.008], wind_n=[0.0, 1.0], estimators=["default", "px4-sih", "none"],
+    # the attitude response of each personality: PX4's 1 / MC_ROLL_P, 6.5 on the Z410 (and
+    # ArduPilot's plant), 4 on the SIH airframe, +-15 %
+    attitude_lag_by_estimator={"default": [0.13, 0.177], "px4-sih": [0.213, 0.288], "none": [0.13, 0.177]},
+    score="seen")
 DIVERGED_COST = 1.0e6
 #: the control-effort weight (s^4: m^2/s^3 -> m s) of the default cost; on the paper vehicle
 #: it makes the effort term 5-10 % of the cost (IAE about 1000 m s, effort 2000-4000 m^2/s^3)
@@ -160,8 +166,12 @@ def draw_conditions(vehicle_mapping: Mapping[str, Any], runs: list[tuple[dict, M
             kind = kinds[(i + i // len(runs)) % len(kinds)]     # each run with each kind in turn
             est_seed = int(rng.integers(0, 2 ** 31 - 1))
             draw.update(estimator=kind, estimator_seed=est_seed)
-            if kind is not None:
+            if kind != "none":
                 out[-1].update(estimator=estimator_config(kind), estimator_seed=est_seed)
+            lags = spread.get("attitude_lag_by_estimator")
+            if lags:        # the personality's own attitude response, in place of the one above
+                att_lag = float(rng.uniform(*lags[kind]))
+                draw["attitude_lag_s"] = out[-1]["attitude_lag_s"] = att_lag
         if spread.get("score"):
             out[-1]["score"] = spread["score"]
     return out

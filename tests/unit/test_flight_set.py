@@ -77,7 +77,11 @@ def test_the_flight_set_flies_each_run_with_each_estimator_and_scores_what_the_l
     sih = [c for c in conds if c["draw"]["estimator"] == "px4-sih"][0]
     assert sih["estimator"]["fusion"] == "ekf2" and sih["estimator"]["enabled"] is True
     assert sih["estimator_seed"] == sih["draw"]["estimator_seed"]
-    assert all("estimator" not in c for c in conds if c["draw"]["estimator"] is None)
+    assert all("estimator" not in c for c in conds if c["draw"]["estimator"] == "none")
+    # AND each personality has its own attitude response
+    for c in conds:
+        lo, hi = montecarlo.FLIGHT_SPREAD["attitude_lag_by_estimator"][c["draw"]["estimator"]]
+        assert lo <= c["attitude_lag_s"] == c["draw"]["attitude_lag_s"] <= hi
     # AND the latency is the plant's
     lo, hi = montecarlo.FLIGHT_SPREAD["latency_s"]
     assert all(lo <= c["latency_s"] <= hi for c in conds)
