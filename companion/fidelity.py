@@ -21,7 +21,8 @@ ULogs, read with pyulog) gets its counterpart on the plant, side by side:
   recording's ratio of PX4's clock to the companion's (:func:`clock_ratio`: PX4 SITL ran 3 % slow
   in the recorded spiral): IAE per axis, the tracking error's share above 1 Hz,
   commanded-against-measured attitude percentiles, against the recorded ``spiral-attitude``
-  figures.
+  figures. Flown with the gains the recording flew (:data:`SPIRAL_GAINS` in the reference, when
+  it holds one), not the shipped ones.
 
 Medians over ``--seeds`` runs (the plant's seed is the run's index). The plant runs as
 subprocesses: nothing here imports ``hil``. ``--json``: the last line of stdout is the whole
@@ -173,7 +174,8 @@ def write_slice(ref_dir: Path, out_dir: Path) -> list[Path]:
         dst = out_dir / name.replace(".ulg", ".topics.npz")
         np.savez_compressed(dst, **arrays)
         written.append(dst)
-    for name in ("reference.json", "spiral-attitude.json", "spiral-px4-native.json", "steps.json"):
+    for name in ("reference.json", "spiral-attitude.json", "spiral-px4-native.json", "steps.json",
+                 SPIRAL_GAINS):
         if (Path(ref_dir) / name).exists():
             shutil.copy(Path(ref_dir) / name, out_dir / name)
             written.append(out_dir / name)
@@ -456,6 +458,12 @@ def _tracking_iae(t, p, grid, P) -> dict:
 
 
 # ======================================================================== the companion's spiral
+#: the gain file the recorded spiral was flown with, beside it in a reference (its meta.json names
+#: only the preset, z410-fopid-splane, whose gains were retuned on 2026-12-18): flown in its place
+#: when present, else the companion's configured controller
+SPIRAL_GAINS = "spiral-attitude.gains.yaml"
+
+
 def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None,
                 fly_config: str | None = None) -> dict:
     rec_json = ref_dir / "spiral-attitude.json"
@@ -467,9 +475,12 @@ def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None,
     clock = clock_ratio(ref_dir)
     cmd = [sys.executable, "-m", "hil", "lockstep", "--trajectory", "spiral", "--scenario", scenario,
            "--seeds", str(seeds), "--clock-ratio", str(clock["px4_s_per_companion_s"]), "--json"]
+    gains = ref_dir / SPIRAL_GAINS
     if fly_config:
         cmd += ["--config", fly_config]
     else:
+        if gains.is_file():     # the gains the recording flew (the shipped ones have changed since)
+            cmd += ["--controller", str(gains.resolve())]
         # the companion as the recording flew it: it predates the outer-loop options (its
         # meta.json has no outer_loop section), so all three are off whatever companion.yaml ships
         cmd += ["--force-observer", "off", "--lag-compensation", "off", "--velocity-blend", "off"]

@@ -124,7 +124,8 @@ TRAINING = {
 }
 
 #: the spread of the Monte-Carlo conditions per vehicle: the Z410 flies on an autopilot, so its set
-#: holds the autopilot's attitude response (montecarlo.PLANT_SPREAD); the paper's vehicle is the
+#: flies as the plant's personalities do (montecarlo.FLIGHT_SPREAD: the autopilot's attitude
+#: response and estimate, the plant's latency; docs/tuning.md); the paper's vehicle is the
 #: simulator's own (Table 2)
 SPREAD = {"paper": montecarlo.DEFAULT_SPREAD, "z410": montecarlo.FLIGHT_SPREAD}
 
