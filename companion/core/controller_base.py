@@ -109,14 +109,16 @@ class ControllerBase:
         #: the bounds as two lists of floats (what the law and the clip use)
         self._bounds_f = ((-lim).tolist(), lim.tolist())
         self._zero = np.zeros(self.channels)
-        self._no_extra = (None,) * self.channels        # pid_form's ``extra`` when there is none
         self._clear_statistics()
         self._terms: dict[str, np.ndarray] = {}
         self._output_unclipped = self._zero.copy()
         # the last update's (terms, unclipped output) as floats, turned into arrays only when
         # someone reads them
         self._pending: tuple | None = None
-        self._terms_f: dict[str, list] = {}
+        #: :attr:`terms` as plain floats (a list of ``channels`` floats per term), no arrays built
+        #: (a plain attribute: the loops read it each step). Read only; each update makes a new
+        #: dict, so a caller may keep this one.
+        self.terms_f: dict[str, list] = {}
 
     def _clear_statistics(self) -> None:
         self.off_grid_steps = 0
@@ -129,7 +131,7 @@ class ControllerBase:
         self._terms = {}
         self._output_unclipped = self._zero.copy()
         self._pending = None
-        self._terms_f = {}
+        self.terms_f = {}
 
     def _materialise(self) -> None:
         """Turn the last update's result (plain floats) into the arrays the properties give."""
@@ -144,12 +146,6 @@ class ControllerBase:
         if self._pending is not None:
             self._materialise()
         return dict(self._terms)
-
-    @property
-    def terms_f(self) -> dict[str, list]:
-        """:attr:`terms` as plain floats (a list of ``channels`` floats per term), no arrays
-        built. Read only; each update makes a new dict, so a caller may keep this one."""
-        return self._terms_f
 
     @property
     def output_unclipped(self) -> np.ndarray:
@@ -196,10 +192,15 @@ class ControllerBase:
         (floats) are its edges."""
         raise NotImplementedError
 
+    def _law3(self, e: list, r: list, dt: float) -> tuple[dict[str, list], list]:
+        """:meth:`_law` as :meth:`update3` runs it (3 channels): a law may have a twin written out
+        for 3 channels (:func:`pid_form3`), the same floats; by default :meth:`_law` itself."""
+        return self._law(e, r, dt)
+
     def _finish(self, terms: dict[str, list], u: list) -> list:
         """Keep the law's result for the properties; return ``u`` clipped to the output limits."""
         self._pending = (terms, u)
-        self._terms_f = terms
+        self.terms_f = terms
         if not self._limited:
             return u
         out = []
@@ -234,8 +235,12 @@ class ControllerBase:
             for name, vals in (("error", (e0, e1, e2)), ("error_rate", (r0, r1, r2))):
                 if not all(map(math.isfinite, vals)):
                     raise NonFiniteError(name, [float(v) for v in vals])
-        dt = self._count_step(dt_s)
-        terms, u = self._law([e0, e1, e2], [r0, r1, r2], dt)
+        if dt_s == self.step_s and type(dt_s) is float:   # _count_step's on-grid case
+            self.updates += 1
+            dt = dt_s
+        else:
+            dt = self._count_step(dt_s)
+        terms, u = self._law3([e0, e1, e2], [r0, r1, r2], dt)
         u0, u1, u2 = u
         if not math.isfinite(u0 + u1 + u2) and not all(map(math.isfinite, (u0, u1, u2))):
             self.reset()
@@ -244,7 +249,7 @@ class ControllerBase:
                 f"(error {[e0, e1, e2]}, error_rate {[r0, r1, r2]}); the controller has been reset")
         # _finish on 3 floats
         self._pending = (terms, u)
-        self._terms_f = terms
+        self.terms_f = terms
         if not self._limited:
             return u0, u1, u2
         (l0, l1, l2), (h0, h1, h2) = self._bounds_f
@@ -259,8 +264,7 @@ def pid_form(integrator, gains: tuple, e: list, y: list, extra, dt_int: float, h
 
     ``gains = (kp, ki, kd)`` (lists of floats); ``y`` is what the derivative gain multiplies (the
     error rate for eq. 15, ``D^mu`` for eq. 16); ``extra`` a list of floats added to the output
-    before the anti-windup sees it (the S-plane term of eq. 18), or ``channels`` times None
-    for none. ``integrator`` is a :class:`~companion.core.fractional.RebuiltIntegral`: its
+    before the anti-windup sees it (the S-plane term of eq. 18), or None for none. ``integrator`` is a :class:`~companion.core.fractional.RebuiltIntegral`: its
     fractional part advances with ``e`` (``v = D^(1-lambda) e``), ``I + v dt_int`` is clamped to
     its limit, and the candidate is committed on a channel unless the output with it would be
     saturated (``|u| > hi``, the limits are symmetric) and the increment pushes further into that
@@ -268,6 +272,8 @@ def pid_form(integrator, gains: tuple, e: list, y: list, extra, dt_int: float, h
     """
     kp, ki, kd = gains
     lim_hi, lim_lo = integrator._limits_f
+    if extra is None:
+        extra = (None,) * len(e)
     p_out, i_out, d_out, u_out, kept = [], [], [], [], []
     for kp_c, ki_c, kd_c, e_c, y_c, x_c, o, v, h, c_hi, c_lo in zip(
             kp, ki, kd, e, y, extra, integrator._state, integrator.derivative._push(e), hi,
@@ -290,3 +296,43 @@ def pid_form(integrator, gains: tuple, e: list, y: list, extra, dt_int: float, h
         kept.append(c)
     integrator._commit(kept)
     return p_out, i_out, d_out, u_out
+
+
+def pid_form3(integrator, gains: tuple, e: list, y, extra, dt_int: float, hi) -> tuple:
+    """:func:`pid_form` for 3 channels, written out on floats (:meth:`ControllerBase.update3`'s
+    path): per channel the same operations in the same order, without the loop's iterators and
+    list appends; ``extra`` is 3 floats or None (none). Returns ``(p, i, d, u)``, each a list of 3
+    floats, and commits the integral as :func:`pid_form` does."""
+    (kp0, kp1, kp2), (ki0, ki1, ki2), (kd0, kd1, kd2) = gains
+    (c_hi0, c_hi1, c_hi2), (c_lo0, c_lo1, c_lo2) = integrator._limits_f
+    o0, o1, o2 = integrator._state
+    v0, v1, v2 = integrator.derivative._push(e)
+    e0, e1, e2 = e
+    y0, y1, y2 = y
+    h0, h1, h2 = hi
+    p0, p1, p2 = kp0 * e0, kp1 * e1, kp2 * e2
+    d0, d1, d2 = kd0 * y0, kd1 * y1, kd2 * y2
+    if extra is None:
+        n0, n1, n2 = p0 + d0, p1 + d1, p2 + d2
+    else:
+        x0, x1, x2 = extra
+        n0, n1, n2 = p0 + d0 + x0, p1 + d1 + x1, p2 + d2 + x2
+    # the candidate integral, clamped (RebuiltIntegral's clamp), and the output with it
+    c0, c1, c2 = o0 + v0 * dt_int, o1 + v1 * dt_int, o2 + v2 * dt_int
+    c0 = c_lo0 if c0 < c_lo0 else (c_hi0 if c0 > c_hi0 else c0)
+    c1 = c_lo1 if c1 < c_lo1 else (c_hi1 if c1 > c_hi1 else c1)
+    c2 = c_lo2 if c2 < c_lo2 else (c_hi2 if c2 > c_hi2 else c2)
+    i0, i1, i2 = ki0 * c0, ki1 * c1, ki2 * c2
+    u0, u1, u2 = n0 + i0, n1 + i1, n2 + i2
+    # conditional integration: held where the increment pushes further into saturation
+    if abs(u0) > h0 and u0 * (c0 - o0) > 0.0:
+        c0, i0 = o0, ki0 * o0
+        u0 = n0 + i0
+    if abs(u1) > h1 and u1 * (c1 - o1) > 0.0:
+        c1, i1 = o1, ki1 * o1
+        u1 = n1 + i1
+    if abs(u2) > h2 and u2 * (c2 - o2) > 0.0:
+        c2, i2 = o2, ki2 * o2
+        u2 = n2 + i2
+    integrator._commit([c0, c1, c2])
+    return [p0, p1, p2], [i0, i1, i2], [d0, d1, d2], [u0, u1, u2]

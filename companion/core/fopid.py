@@ -30,7 +30,7 @@ from typing import Sequence
 
 import numpy as np
 
-from companion.core.controller_base import ControllerBase, per_axis, pid_form
+from companion.core.controller_base import ControllerBase, per_axis, pid_form, pid_form3
 from companion.core.errors import ParameterError
 from companion.core.fractional import RebuiltIntegral, make_operator
 from companion.core.pid import integral_state_limit
@@ -78,19 +78,22 @@ class FOPID(ControllerBase):
         self._d_op.reset()
         self._fresh = True
 
-    def _fopid_terms(self, e, r, dt, extra):
+    def _fopid_terms(self, e, r, dt, extra, form=pid_form):
         """Eqs. 16-17 on lists of floats: ``(terms, u)``; ``extra`` (a list, or None) is added to
-        the output before the anti-windup sees it (the S-plane term of eq. 18)."""
+        the output before the anti-windup sees it (the S-plane term of eq. 18). ``form``:
+        :func:`~.controller_base.pid_form`, or its 3-channel twin ``pid_form3`` (update3's)."""
         x = e if self.derivative == "error" else r
         if self._fresh:
             if self._prime_d:
                 self._d_op.prime(np.array(x))
             self._fresh = False
         cap = 2.0 * self.step_s                  # the integrator's step is capped at 2 step_s
-        p, i, d, u = pid_form(self._integral, self._gains_f, e, self._d_op._push(x),
-                              self._no_extra if extra is None else extra,
-                              cap if cap < dt else dt, self._bounds_f[1])
+        p, i, d, u = form(self._integral, self._gains_f, e, self._d_op._push(x), extra,
+                          cap if cap < dt else dt, self._bounds_f[1])
         return {"p": p, "i": i, "d": d}, u
 
     def _law(self, e, r, dt):
         return self._fopid_terms(e, r, dt, None)
+
+    def _law3(self, e, r, dt):
+        return self._fopid_terms(e, r, dt, None, pid_form3)

@@ -15,9 +15,9 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-from companion.core.controller_base import per_axis
+from companion.core.controller_base import per_axis, pid_form3
 from companion.core.fopid import FOPID
-from companion.core.splane import splane
+from companion.core.splane import splane, splane3
 
 
 class FOPIDSPlane(FOPID):
@@ -41,5 +41,11 @@ class FOPIDSPlane(FOPID):
     def _law(self, e, r, dt):
         s = splane(self._splane_f, e, r)
         terms, u = self._fopid_terms(e, r, dt, s)
+        terms["s"] = s
+        return terms, u
+
+    def _law3(self, e, r, dt):
+        s = splane3(self._splane_f, e, r)
+        terms, u = self._fopid_terms(e, r, dt, s, pid_form3)
         terms["s"] = s
         return terms, u

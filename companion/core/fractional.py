@@ -174,13 +174,19 @@ class GrunwaldLetnikov:
         p = self._pos
         m = self.memory
         f = self._store         # scalar stores into the buffer: no array made from the list
-        k = self.channels * p
-        j = k + self.channels * m
-        for v in x:
-            f[k] = v
-            f[j] = v
-            k += 1
-            j += 1
+        c = self.channels
+        k = c * p
+        j = k + c * m
+        if c == 3:              # the position and attitude loops' 3 axes, written out
+            x0, x1, x2 = x
+            f[k] = f[j] = x0
+            f[k + 1] = f[j + 1] = x1
+            f[k + 2] = f[j + 2] = x2
+        else:
+            for v in x:
+                f[k] = f[j] = v
+                k += 1
+                j += 1
         # eq. 14's sum: the method form of np.dot (the same product, without the dispatch)
         out = self._out
         self._w_rev.dot(self._windows[p], out=out)

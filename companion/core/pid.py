@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from companion.core.controller_base import ControllerBase, per_axis, pid_form
+from companion.core.controller_base import ControllerBase, per_axis, pid_form, pid_form3
 from companion.core.fractional import RebuiltIntegral
 
 
@@ -47,7 +47,10 @@ class PID(ControllerBase):
         super().reset()
         self._integral.reset()
 
-    def _law(self, e, r, dt):
-        p, i, d, u = pid_form(self._integral, self._gains_f, e, r, self._no_extra,
-                              min(dt, 2.0 * self.step_s), self._bounds_f[1])
+    def _law(self, e, r, dt, form=pid_form):
+        p, i, d, u = form(self._integral, self._gains_f, e, r, None, min(dt, 2.0 * self.step_s),
+                          self._bounds_f[1])
         return {"p": p, "i": i, "d": d}, u
+
+    def _law3(self, e, r, dt):
+        return self._law(e, r, dt, pid_form3)

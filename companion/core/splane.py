@@ -20,6 +20,15 @@ def splane(coeffs, e: list, r: list) -> list:
     return [gi * math.tanh(ai * ei + bi * ri) for ai, bi, gi, ei, ri in zip(a, b, g, e, r)]
 
 
+def splane3(coeffs, e: list, r: list) -> list:
+    """:func:`splane` for 3 channels written out (the same floats, without the loop's iterators)."""
+    (a0, a1, a2), (b0, b1, b2), (g0, g1, g2) = coeffs
+    e0, e1, e2 = e
+    r0, r1, r2 = r
+    tanh = math.tanh
+    return [g0 * tanh(a0 * e0 + b0 * r0), g1 * tanh(a1 * e1 + b1 * r1), g2 * tanh(a2 * e2 + b2 * r2)]
+
+
 class SPlane(ControllerBase):
     """Eq. 11 scaled by the output gain ``ks``; terms ``{"s"}``."""
 
@@ -33,4 +42,8 @@ class SPlane(ControllerBase):
 
     def _law(self, e, r, dt):
         s = splane(self._splane_f, e, r)
+        return {"s": s}, s
+
+    def _law3(self, e, r, dt):
+        s = splane3(self._splane_f, e, r)
         return {"s": s}, s
