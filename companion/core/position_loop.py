@@ -311,8 +311,18 @@ class PositionLoop:
         """One outer-loop step. ``accel_offset`` (m/s^2, NED, optional) is added to the controller
         output before the limits: the simulator injects the paper's control-input noise there.
         ``q``: the current attitude (needed with ``thrust_projection="current"``, else unused)."""
-        (rx, ry, rz, vx, vy, vz, fx, fy, fz, px, py, pz,
-         wx, wy, wz) = _floats15(p_ref, v_ref, a_ref, p, v)
+        try:        # the flight's path: five 3-sequences of floats, checked by one finite sum
+            rx, ry, rz = p_ref
+            vx, vy, vz = v_ref
+            fx, fy, fz = a_ref
+            px, py, pz = p
+            wx, wy, wz = v
+            s = rx + ry + rz + vx + vy + vz + fx + fy + fz + px + py + pz + wx + wy + wz
+        except (TypeError, ValueError):
+            s = None
+        if type(s) is not float or not math.isfinite(s):    # anything else: converted, or named
+            (rx, ry, rz, vx, vy, vz, fx, fy, fz, px, py, pz,
+             wx, wy, wz) = _floats15(p_ref, v_ref, a_ref, p, v)
         if not math.isfinite(yaw_ref):
             raise NonFiniteError("yaw_ref", yaw_ref)
         if not (math.isfinite(dt_s) and dt_s > 0.0):
@@ -341,7 +351,9 @@ class PositionLoop:
             ux, uy, uz = ux + ox, uy + oy, uz + oz
         if self.feedforward:
             ux, uy, uz = ux + fx, uy + fy, uz + fz
-        terms = self._terms_now()
+        terms = getattr(self.controller, "terms_f", None)   # the last terms as floats, if it has them
+        if terms is None:
+            terms = dict(self.controller.terms)
         cos_now = None
         if self.thrust_projection == "current":
             if q is None:
@@ -364,12 +376,6 @@ class PositionLoop:
         lo, hi = self._limits()
         d["_lim_cache"] = (*lo, *hi)
 
-    def _terms_now(self) -> dict:
-        """The controller's last terms: its ``terms_f`` (plain floats, no arrays) if it has them,
-        else a copy of ``terms``."""
-        terms = getattr(self.controller, "terms_f", None)
-        return dict(self.controller.terms) if terms is None else terms
-
     def _limits(self):
         """The controller's output limits as two 3-lists of floats."""
         lo, hi = self.controller.output_limits
@@ -390,10 +396,10 @@ class PositionLoop:
         fx, fy, fz = ax, ay, az - self.g
         fn = math.sqrt(fx * fx + fy * fy + fz * fz)
         if fn < _EPS:
-            bz = (0.0, 0.0, 1.0)
+            bzx, bzy, bzz = 0.0, 0.0, 1.0
         else:
-            bz = (-fx / fn, -fy / fn, -fz / fn)
-        bzx, bzy, bzz, tilt_limited = limit_tilt(bz[0], bz[1], bz[2], self.tilt_max_rad)
+            bzx, bzy, bzz = -fx / fn, -fy / fn, -fz / fn
+        bzx, bzy, bzz, tilt_limited = limit_tilt(bzx, bzy, bzz, self.tilt_max_rad)
 
         up = -fz  # wanted upward specific force (m/s^2)
         thrust_limited = False
@@ -424,7 +430,8 @@ class PositionLoop:
                 thrust = self.thrust_min_n
                 thrust_limited = True
 
+        # (the thrust is a float, the flags bools: limit_tilt's, these and the caller's)
         return PositionCommand(
-            accel, float(thrust), _bodyz_to_attitude_f(bzx, bzy, bzz, yaw), terms,
-            bool(tilt_limited or thrust_limited or control_limited), bool(tilt_limited),
-            bool(thrust_limited), bool(control_limited), (bzx, bzy, bzz))
+            accel, thrust, _bodyz_to_attitude_f(bzx, bzy, bzz, yaw), terms,
+            tilt_limited or thrust_limited or control_limited, tilt_limited, thrust_limited,
+            control_limited, (bzx, bzy, bzz))

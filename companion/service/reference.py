@@ -96,8 +96,9 @@ class FlightReference:
         """The reference of ``state`` at grid step ``k`` (after :meth:`due`'s event was fired)."""
         if state is State.TRANSITION:
             t = (k - self.phase_start_k) * self.step_s
-            p, v, a, yaw = self.transition.sample_f(t)
-            j = self.transition.jerk_f(t) if self.with_jerk else None
+            (p, v, a, yaw), j = self.transition.sample_jerk_f(t)
+            if not self.with_jerk:
+                j = None
             return Reference(p, v, a, yaw, t - self.transition.duration_s, j)
         if state is State.TRACKING:
             t = self.traj_time(k)

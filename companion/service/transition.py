@@ -58,30 +58,43 @@ class QuinticTransition:
         t_dv = 2.0 * dv / a_max
         return max(min_s, t_v, t_a, t_dv)
 
-    def sample_f(self, t_s: float) -> tuple[tuple, tuple, tuple, float]:
-        """:meth:`sample`'s p, v, a (3-tuples of floats) and yaw, without arrays (the flight's
-        path): the same operations per axis, so the same numbers."""
-        s = min(max(float(t_s), 0.0), self.duration_s)
-        cs = self.__dict__.get("_c_f")
-        if cs is None:
-            cs = self._c_f = tuple(zip(*self._c.tolist()))       # per axis: (c0, ..., c5)
-        p, v, a = [], [], []
-        for c0, c1, c2, c3, c4, c5 in cs:
-            p.append(c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5)))))
-            v.append(c1 + s * (2 * c2 + s * (3 * c3 + s * (4 * c4 + s * 5 * c5))))
-            a.append(2 * c2 + s * (6 * c3 + s * (12 * c4 + s * 20 * c5)))
+    def _axes(self) -> tuple:
+        """Per axis, the polynomial's coefficients ``c0..c5`` and the products of the derivatives'
+        integer factors with them (``2 c2, 3 c3, 4 c4, 6 c3, 12 c4, 24 c4``), made once: the
+        same floats as each step's products."""
+        axes = self.__dict__.get("_axes_f")
+        if axes is None:
+            axes = self._axes_f = tuple((c0, c1, c2, c3, c4, c5, 2 * c2, 3 * c3, 4 * c4, 6 * c3,
+                                         12 * c4, 24 * c4)
+                                        for c0, c1, c2, c3, c4, c5 in zip(*self._c.tolist()))
+        return axes
+
+    def sample_jerk_f(self, t_s: float) -> tuple[tuple, tuple]:
+        """``(sample_f(t_s), jerk_f(t_s))`` in one: :meth:`sample`'s p, v, a (3-tuples of floats)
+        and yaw, and the jerk, without arrays (the flight's path): the same operations per axis,
+        so the same numbers."""
+        t = float(t_s)
+        s = min(max(t, 0.0), self.duration_s)
+        s5, s20, s60 = s * 5, s * 20, s * 60          # (the left-to-right products s * 5 * c5, ...)
+        p, v, a, j = zip(*[(c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5)))),
+                            c1 + s * (c2x2 + s * (c3x3 + s * (c4x4 + s5 * c5))),
+                            c2x2 + s * (c3x6 + s * (c4x12 + s20 * c5)),
+                            c3x6 + s * (c4x24 + s60 * c5))
+                           for c0, c1, c2, c3, c4, c5, c2x2, c3x3, c4x4, c3x6, c4x12, c4x24
+                           in self._axes()])
         u = s / self.duration_s
-        return tuple(p), tuple(v), tuple(a), _wrap(self.yaw0 + self.dyaw * (3 * u * u - 2 * u ** 3))
+        yaw = _wrap(self.yaw0 + self.dyaw * (3 * u * u - 2 * u ** 3))
+        if not 0.0 <= t <= self.duration_s:       # the jerk is 0 outside: the reference is held
+            j = (0.0, 0.0, 0.0)
+        return (p, v, a, yaw), j
+
+    def sample_f(self, t_s: float) -> tuple[tuple, tuple, tuple, float]:
+        """:meth:`sample`'s p, v, a (3-tuples of floats) and yaw, without arrays."""
+        return self.sample_jerk_f(t_s)[0]
 
     def jerk_f(self, t_s: float) -> tuple[float, float, float]:
         """The quintic's jerk (m/s^3) at ``t_s`` (0 outside the transition: the reference is held)."""
-        s = float(t_s)
-        if not 0.0 <= s <= self.duration_s:
-            return (0.0, 0.0, 0.0)
-        cs = self.__dict__.get("_c_f")
-        if cs is None:
-            cs = self._c_f = tuple(zip(*self._c.tolist()))
-        return tuple(6 * c3 + s * (24 * c4 + s * 60 * c5) for _, _, _, c3, c4, c5 in cs)
+        return self.sample_jerk_f(t_s)[1]
 
     def sample(self, t_s: float) -> TransitionPoint:
         s = min(max(float(t_s), 0.0), self.duration_s)
