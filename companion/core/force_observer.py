@@ -106,7 +106,9 @@ class ForceObserver:
         taken over the whole interval when the next sample comes, so a slow or stalled stream is
         not mistaken for a force). ``frozen``: keep the estimate (only re-anchor the prediction to
         this velocity). A non-finite input resets the observer (nothing is fused)."""
-        if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(vz) and math.isfinite(ax)
+        # one finite sum when all is well (a non-finite sum: each value looked at)
+        if not (math.isfinite(vx + vy + vz + ax + ay + az + dt_s) and dt_s > 0.0) and not (
+                math.isfinite(vx) and math.isfinite(vy) and math.isfinite(vz) and math.isfinite(ax)
                 and math.isfinite(ay) and math.isfinite(az) and math.isfinite(dt_s) and dt_s > 0.0):
             self.reset()
             return 0.0, 0.0, 0.0

@@ -356,6 +356,7 @@ class LagCompensation:
         self.lead_f = (0.0, 0.0, 0.0)
         # coefficients computed once per dt_s (and tau): the same floats as computed each step
         self._pred_dt = self._cmd_key = self._gains_key = None
+        self._ref_powers = (math.nan,) * 6
 
     @property
     def tau_s(self) -> float:
@@ -396,7 +397,7 @@ class LagCompensation:
         if vlp is None:
             vlp = (v0, v1, v2)
         m0, m1, m2 = self._am
-        delay = self.delay_now_s
+        delay = self.delay_identifier.delay_s if self.identify_delay else self.delay_s  # delay_now_s
         roll = 0
         if self.delay_predict and self.predict_on:
             # the commands in flight: the state is age + delay older than the setpoint's effect
@@ -489,8 +490,11 @@ class LagCompensation:
         f0, f1, f2 = a_ref
         if self.predict_on:
             h, hz = self.horizon_ref_s, self.horizon_ref_z_s
-            h2, h3 = 0.5 * h * h, h * h * h / 6.0
-            hz2, hz3 = 0.5 * hz * hz, hz * hz * hz / 6.0
+            powers = self._ref_powers
+            if powers[0] != h or powers[1] != hz:      # the horizons' powers, once per horizon
+                powers = self._ref_powers = (h, hz, 0.5 * h * h, h * h * h / 6.0, 0.5 * hz * hz,
+                                             hz * hz * hz / 6.0)
+            h2, h3, hz2, hz3 = powers[2:]
             u0, u1, u2 = v_ref
             p_ref = (p_ref[0] + u0 * h + f0 * h2 + j0 * h3,
                      p_ref[1] + u1 * h + f1 * h2 + j1 * h3,
@@ -501,7 +505,7 @@ class LagCompensation:
             return p_ref, v_ref, a_ref
         # the whole of delay + tau: the share of it the reference was taken ahead by is the
         # acceleration's there, the rest is the lag's inverse (predict or not, the same lead)
-        d = self.delay_now_s
+        d = self.delay_identifier.delay_s if self.identify_delay else self.delay_s  # delay_now_s
         h, hz = d + self.identifier.tau_s, d + self.thrust_tau_s
         lx, ly, lz = h * j0, h * j1, hz * j2
         self.lead_f = (lx, ly, lz)
@@ -514,7 +518,8 @@ class LagCompensation:
         c0, c1, c2 = accel[0], accel[1], accel[2]
         if not (type(c0) is float and type(c1) is float and type(c2) is float):
             c0, c1, c2 = float(c0), float(c1), float(c2)
-        if not (math.isfinite(c0) and math.isfinite(c1) and math.isfinite(c2)):
+        if not math.isfinite(c0 + c1 + c2) and not (math.isfinite(c0) and math.isfinite(c1)
+                                                    and math.isfinite(c2)):
             return
         self._ac = (c0, c1, c2)
         key = (dt_s, self.identifier.tau_s)

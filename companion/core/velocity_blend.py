@@ -79,7 +79,9 @@ class VelocityBlend:
         A non-finite input resets (the telemetry velocity goes through as it is)."""
         px, py, pz = p
         vx, vy, vz = v
-        if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz) and math.isfinite(vx)
+        # one finite sum when all is well (a non-finite sum: each value looked at)
+        if not (math.isfinite(px + py + pz + vx + vy + vz + dt_s) and dt_s > 0.0) and not (
+                math.isfinite(px) and math.isfinite(py) and math.isfinite(pz) and math.isfinite(vx)
                 and math.isfinite(vy) and math.isfinite(vz) and math.isfinite(dt_s) and dt_s > 0.0):
             self.reset()
             return vx, vy, vz
