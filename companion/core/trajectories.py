@@ -122,6 +122,7 @@ class _Base:
         self.yaw_deg = float(yaw_deg)
         self.ramp_s = float(ramp_s)
         self._sign = _PAPER_TO_NED if frame == "paper" else (1.0, 1.0, 1.0)
+        self._yaw_constant = (_wrap(math.radians(self.yaw_deg)), 0.0)   # yaw "constant"'s
         self.start_m: np.ndarray | None = None   # declared vehicle start, NED (None: sample(0).p)
 
     def with_start(self, start_m) -> "_Base":
@@ -199,9 +200,9 @@ class _Base:
         """Heading from the path's tangent (tn, te) = dp/dtau (NED north, east) and its derivative
         d2p/dtau2; the velocity is that tangent times dtau/dt >= 0, so the heading is the same and
         it stays defined when a ramp starts from rest (no jump at t = 0)."""
-        off = math.radians(self.yaw_deg)
         if self.yaw_mode == "constant":
-            return _wrap(off), 0.0
+            return self._yaw_constant
+        off = math.radians(self.yaw_deg)
         s2 = tn * tn + te * te
         if s2 <= 1e-18:                  # no horizontal motion (hover, purely vertical)
             return _wrap(off), 0.0
@@ -246,14 +247,18 @@ class Spiral(_Base):
                 (r * w ** 3 * s, -r * w ** 3 * c, 0.0))
 
     def _local_all(self, tau: float):
-        r, w = self.radius_m, self.omega_rad_s
+        k = self.__dict__.get("_k_all")
+        if k is None:       # the products of the constants, made once (the same association)
+            r, w = self.radius_m, self.omega_rad_s
+            k = self._k_all = (r, w, -r * w, r * w, -r * w * w, r * w ** 3, -r * w ** 3)
+        r, w, nrw, rw, nrww, rw3, nrw3 = k
         th = w * tau + self.phase_rad
         c, s = math.cos(th), math.sin(th)
         vr = self.climb_rate_m_s
-        d1 = (-r * w * s, r * w * c, vr)
-        d2 = (-r * w * w * c, -r * w * w * s, 0.0)
+        d1 = (nrw * s, rw * c, vr)
+        d2 = (nrww * c, nrww * s, 0.0)
         return ((self.center_m[0] + r * c, self.center_m[1] + r * s, self.z0_m + vr * tau), d1, d2,
-                d1, d2, (r * w ** 3 * s, -r * w ** 3 * c, 0.0))
+                d1, d2, (rw3 * s, nrw3 * c, 0.0))
 
 
 class Figure8(_Base):

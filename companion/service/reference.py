@@ -21,6 +21,9 @@ from companion.service.step import Reference
 from companion.service.transition import QuinticTransition
 
 _ZERO = (0.0, 0.0, 0.0)
+# the states compared each step, looked up once (an Enum's class attribute goes through its
+# metaclass's __getattr__ hook)
+_TRANSITION, _TRACKING, _END_HOLD = State.TRANSITION, State.TRACKING, State.END_HOLD
 
 
 class FlightReference:
@@ -30,13 +33,24 @@ class FlightReference:
         self.duration_s = trajectory.duration_s if duration_s is None else min(
             duration_s, trajectory.duration_s)
         self.origin = origin
-        self.home = np.zeros(3)
+        self.home = np.zeros(3)            # (a property: its floats kept beside it)
         self.hold_p = np.zeros(3)
         self.hold_yaw = 0.0
         self.transition: QuinticTransition | None = None
         self.phase_start_k = 0             # grid step the present phase began at
         self.track_start_k: int | None = None
         self.with_jerk = False             # Reference.j too (the lag compensation's lead)
+
+    @property
+    def home(self) -> np.ndarray:
+        """The take-off point (NED, m) the trajectory is shifted to with ``origin: home``."""
+        return self._home
+
+    @home.setter
+    def home(self, p) -> None:
+        home = np.array(p, dtype=float)
+        home.flags.writeable = False                        # set whole, so that the floats agree
+        self._home, self._home_f = home, tuple(home.tolist())   # (the step reads the floats)
 
     def sample(self, t_s: float):
         """The trajectory at ``t_s``: (p, v, a, yaw) NED, shifted to the take-off point."""
@@ -56,7 +70,7 @@ class FlightReference:
             p, v, a = (tuple(np.asarray(x, dtype=float).tolist()) for x in (pt.p, pt.v, pt.a))
             yaw = pt.yaw
         if self.origin == "home":
-            h0, h1, h2 = self.home.tolist()
+            h0, h1, h2 = self._home_f
             p = (p[0] + h0, p[1] + h1, p[2] + h2)
         return p, v, a, float(yaw)
 
@@ -86,21 +100,21 @@ class FlightReference:
 
     def due(self, state: State, k: int) -> Event | None:
         """The event that grid step ``k`` makes due in ``state``, if any."""
-        if state is State.TRANSITION and (k - self.phase_start_k) * self.step_s >= self.transition.duration_s:
+        if state is _TRANSITION and (k - self.phase_start_k) * self.step_s >= self.transition.duration_s:
             return Event.REACHED_START
-        if state is State.TRACKING and self.traj_time(k) >= self.duration_s:
+        if state is _TRACKING and self.traj_time(k) >= self.duration_s:
             return Event.TRAJECTORY_DONE
         return None
 
     def at(self, state: State, k: int) -> Reference:
         """The reference of ``state`` at grid step ``k`` (after :meth:`due`'s event was fired)."""
-        if state is State.TRANSITION:
+        if state is _TRANSITION:
             t = (k - self.phase_start_k) * self.step_s
             (p, v, a, yaw), j = self.transition.sample_jerk_f(t)
             if not self.with_jerk:
                 j = None
             return Reference(p, v, a, yaw, t - self.transition.duration_s, j)
-        if state is State.TRACKING:
+        if state is _TRACKING:
             t = self.traj_time(k)
             both = getattr(self.trajectory, "sample_jerk_f", None) if self.with_jerk else None
             if both is None:
@@ -109,9 +123,9 @@ class FlightReference:
             # the sample and its jerk in one (the same floats as sample_f and jerk_f)
             (p, v, a, yaw, _), j = both(t)
             if self.origin == "home":
-                h0, h1, h2 = self.home.tolist()
+                h0, h1, h2 = self._home_f
                 p = (p[0] + h0, p[1] + h1, p[2] + h2)
             return Reference(p, v, a, float(yaw), t, j)
-        if state is State.END_HOLD:
+        if state is _END_HOLD:
             return Reference(self.hold_p, _ZERO, _ZERO, self.hold_yaw, self.traj_time(k))
         return Reference(self.hold_p, _ZERO, _ZERO, self.hold_yaw, math.nan)
