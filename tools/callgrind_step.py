@@ -10,10 +10,11 @@ configs/companion.yaml, ``--inner-loop autopilot`` unless ``--inner-loop`` says 
 outer-loop options as shipped unless ``--outer-loop off``, the log row queued) timed by
 :func:`companion.bench.time_flight_step` (100 warm-up steps, the collector frozen, the queued
 rows taken off between the steps): what ``bench step`` times. The driver runs it under
-``valgrind --tool=callgrind`` for 200 and for 2200 steps and divides the difference of the
-instructions counted by 2000: the building, the warm-up and the interpreter's start cancel.
-``PYTHONHASHSEED=0``: the same hashes on every run (the count still moves by about 1 % from run
-to run with the addresses). Not a test: a measuring tool (callgrind is deterministic, the load does not change its count).
+``valgrind --tool=callgrind`` for 200 and for 4200 steps (``--long``) and divides the difference
+of the instructions counted by 4000: the building, the warm-up and the interpreter's start cancel
+(they vary by about 10 M instructions from run to run, 2.5 k per step over 4000 steps: the
+ring's 1677 steps are replayed 2.4 times, its phases in their flight's proportions).
+``PYTHONHASHSEED=0``: the same hashes on every run. Not a test: a measuring tool (callgrind is deterministic, the load does not change its count).
 """
 from __future__ import annotations
 
@@ -49,14 +50,16 @@ def main() -> None:
     ap.add_argument("--steps", type=int, help="run N timed steps (under valgrind) and exit")
     ap.add_argument("--inner-loop", default="autopilot", choices=("autopilot", "companion"))
     ap.add_argument("--outer-loop", default="shipped", choices=("shipped", "off"))
+    ap.add_argument("--long", type=int, default=4000, help="the steps the two runs differ by")
     a = ap.parse_args()
     sys.path.insert(0, os.getcwd())
     if a.steps is not None:
         run_steps(a.steps, a.inner_loop, a.outer_loop)
         return
-    lo, hi = count(200, a.inner_loop, a.outer_loop), count(2200, a.inner_loop, a.outer_loop)
-    print(f"{(hi - lo) / 2000 / 1000:.1f} k instructions per step "
-          f"(200 steps: {lo}, 2200 steps: {hi}; inner loop {a.inner_loop}, outer loop {a.outer_loop})")
+    n = a.long
+    lo, hi = count(200, a.inner_loop, a.outer_loop), count(200 + n, a.inner_loop, a.outer_loop)
+    print(f"{(hi - lo) / n / 1000:.1f} k instructions per step "
+          f"(200 steps: {lo}, {200 + n} steps: {hi}; inner loop {a.inner_loop}, outer loop {a.outer_loop})")
 
 
 if __name__ == "__main__":

@@ -3,7 +3,8 @@
 Run from the repository's root: ``python tools/opcount_step.py [--steps N]``. The step is
 :func:`companion.bench.flight_step_callable` as ``tools/callgrind_step.py`` runs it (the default
 controller, the autopilot inner loop, the outer-loop options as shipped, the log row queued);
-after 200 untraced steps, ``N`` steps (default 1000) are traced with ``sys.settrace`` (one event
+after 300 untraced steps (callgrind_step.py's warm-up and its shorter run), ``N`` steps
+(default 2000: the steps its two runs differ by) are traced with ``sys.settrace`` (one event
 per bytecode) and ``sys.setprofile`` (the C functions called). Prints, per step, each Python
 function's own bytecodes and calls and the C functions called most. A guide to where to look,
 not a measure of time (a bytecode's cost varies by 100x; callgrind_step.py counts instructions).
@@ -18,7 +19,7 @@ import sys
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--top", type=int, default=40)
     ap.add_argument("--lines", action="store_true", help="also the source lines with most bytecodes")
     a = ap.parse_args()
@@ -28,7 +29,7 @@ def main() -> None:
     name = bench.default_flight_controller() or "z410-fopid-splane"
     fn, _ = bench.flight_step_callable(name, "autopilot", log_row="queued")
     writer = fn.writer
-    for _ in range(200):
+    for _ in range(300):
         fn()
         writer()
     ops = collections.Counter()

@@ -147,6 +147,7 @@ class GrunwaldLetnikov:
         self._buf = np.zeros((2 * self.memory, self.channels))
         self._pos = 0
         self._out = np.zeros(self.channels)                # output buffer of _push
+        self._out_floats = memoryview(self._out).tolist    # its floats (cheaper than ndarray's)
         self._flat = self._buf.reshape(-1)                 # a view (reset/prime write in place)
         # scalar stores through a memoryview of the same memory: a third of numpy's item
         # assignment, the same doubles stored
@@ -188,10 +189,9 @@ class GrunwaldLetnikov:
                 k += 1
                 j += 1
         # eq. 14's sum: the method form of np.dot (the same product, without the dispatch)
-        out = self._out
-        self._w_rev.dot(self._windows[p], out=out)
+        self._w_rev.dot(self._windows[p], out=self._out)
         self._pos = p + 1 if p + 1 < m else 0
-        return out.tolist()
+        return self._out_floats()
 
 
 class Identity:

@@ -84,17 +84,23 @@ class PositionCommand:
         self.thrust_limited = thrust_limited
         self.control_limited = control_limited
         self.body_z_f = body_z_f
-        self._arrays: dict = {}
+        self._arrays: dict | None = None       # the arrays made so far (made when first read)
+
+    def _made(self) -> dict:
+        if self._arrays is None:
+            self._arrays = {}
+        return self._arrays
 
     def _array(self, name: str, values) -> np.ndarray:
-        a = self._arrays.get(name)
+        made = self._made()
+        a = made.get(name)
         if a is None:
-            a = self._arrays[name] = np.array(values, dtype=float)
+            a = made[name] = np.array(values, dtype=float)
         return a
 
     def _set(self, name: str, value) -> None:
         a = np.asarray(value, dtype=float)
-        self._arrays[name] = a
+        self._made()[name] = a
         setattr(self, f"{name}_f", tuple(a.tolist()))
 
     accel = _array_property("accel", "wanted acceleration (3,), m/s^2 NED")
@@ -103,15 +109,16 @@ class PositionCommand:
 
     @property
     def terms(self) -> dict[str, np.ndarray]:
-        t = self._arrays.get("terms")
+        made = self._made()
+        t = made.get("terms")
         if t is None:
-            t = self._arrays["terms"] = {k: np.array(v, dtype=float) for k, v in self.terms_f.items()}
+            t = made["terms"] = {k: np.array(v, dtype=float) for k, v in self.terms_f.items()}
         return t
 
     @terms.setter
     def terms(self, value) -> None:
         self.terms_f = {k: np.asarray(v, dtype=float).tolist() for k, v in value.items()}
-        self._arrays.pop("terms", None)
+        self._made().pop("terms", None)
 
     def __repr__(self) -> str:
         return (f"PositionCommand(accel={list(self.accel_f)}, thrust_n={self.thrust_n!r}, "

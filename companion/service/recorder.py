@@ -24,9 +24,9 @@ QX = ("w", "x", "y", "z")
 NAN3 = (math.nan,) * 3
 
 
-@dataclass
+@dataclass(slots=True)
 class Row:
-    """Everything one row of flight.csv is made of."""
+    """Everything one row of flight.csv is made of (slots: one is made each step)."""
 
     grid_t_s: float          # control-grid time since the loop started
     phase: int               # companion.service.machine.Phase

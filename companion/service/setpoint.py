@@ -201,9 +201,16 @@ def _finite_q_thrust(q_d, thrust_norm) -> bool:
 
 def make_attitude_setpoint(q_d, thrust_norm: float, limits: Limits) -> Setpoint:
     """Checked attitude + thrust setpoint; raises UnsafeSetpoint for non-finite input."""
-    if not (_finite_q_thrust(q_d, thrust_norm) or _all_finite(q_d, thrust_norm)):
+    if _finite_q_thrust(q_d, thrust_norm):     # the flight's path: 4 floats and a float, finite
+        w, x, y, z = q_d
+        n = math.sqrt(w * w + x * x + y * y + z * z)       # unit4's, on floats known finite
+        if not 1e-12 <= n < math.inf:                       # (the squares may overflow)
+            raise UnsafeSetpoint(f"cannot normalise quaternion {[w, x, y, z]}")
+        q, tilted = _limit_tilt_f(*_canonical(w / n, x / n, y / n, z / n), limits.tilt_max_rad)
+    elif _all_finite(q_d, thrust_norm):
+        q, tilted = _gate_finite(q_d, limits)
+    else:
         raise NonFiniteSetpoint(f"non-finite setpoint: q={q_d}, thrust={thrust_norm}")
-    q, tilted = _gate_finite(q_d, limits)
     thr = float(thrust_norm)
     clipped = min(max(thr, limits.thrust_min_norm), limits.thrust_max_norm)
     return Setpoint(q, clipped, None, tilted, clipped != thr)

@@ -94,17 +94,6 @@ _NAN3, _NAN5 = (math.nan,) * 3, (math.nan,) * 5     # StepInfo's defaults, for t
 OBSERVER_OFF, OBSERVER_ACTIVE, OBSERVER_FROZEN = 0, 1, 2
 
 
-def _finite_sum(*seqs) -> bool:
-    """The sum of every component of these flat sequences of floats is a finite float: then each
-    is finite (the one test on the flight's path). False for a nan or inf, an overflow or a
-    non-number: :func:`_finite` then looks component by component."""
-    try:
-        s = sum(seqs[0]) + sum(seqs[1]) + sum(seqs[2]) + sum(seqs[3])
-    except TypeError:
-        return False
-    return type(s) is float and math.isfinite(s)
-
-
 def _finite(*arrays) -> bool:
     """Every component of these 1-D arrays (or sequences) is finite (floats, no temporaries)."""
     isfinite = math.isfinite
@@ -195,7 +184,13 @@ class ControlStep:
             q = q.tolist()
         if type(w) is ndarray:
             w = w.tolist()
-        if (not (_finite_sum(p, v, q, w) or _finite(p, v, q, w))
+        # the sum of every component a finite float: then each is finite (the one test on the
+        # flight's path); a nan or inf, an overflow or a non-number: _finite looks at each
+        try:
+            s = sum(p) + sum(v) + sum(q) + sum(w)
+        except TypeError:
+            s = None
+        if (not (type(s) is float and math.isfinite(s) or _finite(p, v, q, w))
                 or not 0.5 < math.hypot(*q) < 2.0):
             bad = check_finite(position=snap.p, velocity=snap.v, attitude=snap.q,
                                angular_velocity=snap.omega)
