@@ -334,5 +334,5 @@ def pid_form3(integrator, gains: tuple, e: list, y, extra, dt_int: float, hi) ->
     if abs(u2) > h2 and u2 * (c2 - o2) > 0.0:
         c2, i2 = o2, ki2 * o2
         u2 = n2 + i2
-    integrator._commit([c0, c1, c2])
+    integrator._state = [c0, c1, c2]                 # RebuiltIntegral._commit's, without the call
     return [p0, p1, p2], [i0, i1, i2], [d0, d1, d2], [u0, u1, u2]

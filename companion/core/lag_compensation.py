@@ -426,7 +426,7 @@ class LagCompensation:
             self.horizon_s = self.horizon_z_s = self.horizon_ref_s = self.horizon_ref_z_s = 0.0
             return p, v
         # nan compares False: 0; beyond MAX_AGE_S (stale: the failsafe's business) no further
-        age = min(age_s, MAX_AGE_S) if age_s > 0.0 else 0.0
+        age = (MAX_AGE_S if MAX_AGE_S < age_s else age_s) if age_s > 0.0 else 0.0   # min()'s
         tau, tau_z = self.identifier.tau_s, self.thrust_tau_s
         hr = delay + self.horizon_tau * tau
         hrz = delay + self.horizon_tau * tau_z

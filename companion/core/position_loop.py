@@ -132,7 +132,9 @@ def limit_tilt(bz_x: float, bz_y: float, bz_z: float, tilt_max_rad: float) -> tu
     component to tilt towards (it points straight up: the wanted acceleration is a fall faster
     than g), the result is level rather than PX4's arbitrary tilt towards +x.
     """
-    cos_tilt = max(-1.0, min(1.0, bz_z))
+    cos_tilt = bz_z if bz_z < 1.0 else 1.0           # max(-1.0, min(1.0, bz_z)) without the calls
+    if not cos_tilt > -1.0:
+        cos_tilt = -1.0
     if math.acos(cos_tilt) <= tilt_max_rad:
         return bz_x, bz_y, bz_z, False
     h = math.hypot(bz_x, bz_y)

@@ -155,7 +155,10 @@ class _Base:
         vel = (s0 * dp[0] * td + 0.0, s1 * dp[1] * td + 0.0, s2 * dp[2] * td + 0.0)
         acc = (s0 * (ddp[0] * td * td + dp[0] * tdd) + 0.0, s1 * (ddp[1] * td * td + dp[1] * tdd) + 0.0,
                s2 * (ddp[2] * td * td + dp[2] * tdd) + 0.0)
-        yaw, yaw_rate = self._yaw(s0 * dp[0], s1 * dp[1], s0 * ddp[0], s1 * ddp[1], td)
+        if self.yaw_mode == "constant":
+            yaw, yaw_rate = self._yaw_constant
+        else:
+            yaw, yaw_rate = self._yaw(s0 * dp[0], s1 * dp[1], s0 * ddp[0], s1 * ddp[1], td)
         return pos, vel, acc, yaw, yaw_rate
 
     def jerk_f(self, t_s: float) -> tuple[float, float, float]:

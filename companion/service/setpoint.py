@@ -60,15 +60,16 @@ class Setpoint:
 
     def fields(self, time_boot_ms: int) -> dict:
         """SET_ATTITUDE_TARGET fields as MavlinkDirect takes them (JSON-ready)."""
+        q = self.q
         if self.body_rates is None:
-            mask, rates, q = TYPE_MASK_ATTITUDE, (0.0, 0.0, 0.0), self.q
+            mask, roll, pitch, yaw = TYPE_MASK_ATTITUDE, 0.0, 0.0, 0.0
         else:
-            mask, rates, q = TYPE_MASK_RATES, self.body_rates, self.q
+            rates = self.body_rates
+            mask, roll, pitch, yaw = TYPE_MASK_RATES, float(rates[0]), float(rates[1]), float(rates[2])
         return {"time_boot_ms": int(time_boot_ms) & 0xFFFFFFFF, "type_mask": mask,
                 "q": list(q) if type(q) is tuple else [float(x) for x in q],
-                "body_roll_rate": float(rates[0]), "body_pitch_rate": float(rates[1]),
-                "body_yaw_rate": float(rates[2]), "thrust": float(self.thrust_norm),
-                "thrust_body": [0.0, 0.0, 0.0]}
+                "body_roll_rate": roll, "body_pitch_rate": pitch, "body_yaw_rate": yaw,
+                "thrust": float(self.thrust_norm), "thrust_body": [0.0, 0.0, 0.0]}
 
 
 def bodyz_to_attitude(body_z_ned: np.ndarray, yaw: float) -> np.ndarray:
@@ -132,7 +133,8 @@ def _limit_tilt_f(w, x, y, z, tilt_max_rad: float) -> tuple[tuple, bool]:
     """:func:`limit_tilt` on the 4 floats of a unit quaternion (no arrays)."""
     # the thrust axis z_b: the third column of R(q) (eq. 3)
     zx, zy, zz = 2 * (w * y + x * z), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
-    tilt = math.acos(min(max(zz, -1.0), 1.0))
+    c = -1.0 if -1.0 > zz else zz                   # min(max(zz, -1.0), 1.0) without the calls
+    tilt = math.acos(1.0 if 1.0 < c else c)
     if tilt <= tilt_max_rad + 1e-12:
         return (w, x, y, z), False
     ax, ay = zy, -zx                        # z_b x e_z (its z component is 0)
@@ -206,13 +208,19 @@ def make_attitude_setpoint(q_d, thrust_norm: float, limits: Limits) -> Setpoint:
         n = math.sqrt(w * w + x * x + y * y + z * z)       # unit4's, on floats known finite
         if not 1e-12 <= n < math.inf:                       # (the squares may overflow)
             raise UnsafeSetpoint(f"cannot normalise quaternion {[w, x, y, z]}")
-        q, tilted = _limit_tilt_f(*_canonical(w / n, x / n, y / n, z / n), limits.tilt_max_rad)
+        w, x, y, z = w / n, x / n, y / n, z / n
+        if not w > 0.0:                                     # (w > 0: canonical already)
+            w, x, y, z = _canonical(w, x, y, z)
+        q, tilted = _limit_tilt_f(w, x, y, z, limits.tilt_max_rad)
     elif _all_finite(q_d, thrust_norm):
         q, tilted = _gate_finite(q_d, limits)
     else:
         raise NonFiniteSetpoint(f"non-finite setpoint: q={q_d}, thrust={thrust_norm}")
     thr = float(thrust_norm)
-    clipped = min(max(thr, limits.thrust_min_norm), limits.thrust_max_norm)
+    lo, hi = limits.thrust_min_norm, limits.thrust_max_norm
+    clipped = lo if lo > thr else thr                       # min(max(thr, lo), hi), no calls
+    if hi < clipped:
+        clipped = hi
     return Setpoint(q, clipped, None, tilted, clipped != thr)
 
 

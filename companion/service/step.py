@@ -187,8 +187,12 @@ class ControlStep:
         # the sum of every component a finite float: then each is finite (the one test on the
         # flight's path); a nan or inf, an overflow or a non-number: _finite looks at each
         try:
-            s = sum(p) + sum(v) + sum(q) + sum(w)
-        except TypeError:
+            p0, p1, p2 = p
+            v0, v1, v2 = v
+            q0, q1, q2, q3 = q
+            w0, w1, w2 = w
+            s = p0 + p1 + p2 + v0 + v1 + v2 + q0 + q1 + q2 + q3 + w0 + w1 + w2
+        except (TypeError, ValueError):
             s = None
         if (not (type(s) is float and math.isfinite(s) or _finite(p, v, q, w))
                 or not 0.5 < math.hypot(*q) < 2.0):

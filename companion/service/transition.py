@@ -46,6 +46,10 @@ class QuinticTransition:
         self._c = np.vstack([p0, v0, 0.5 * a0, c345])         # (6, 3)
         self.yaw0 = float(yaw0)
         self.dyaw = _wrap(float(yaw1) - float(yaw0))
+        # per axis, c0..c5 and the products of the derivatives' integer factors with them
+        # (2 c2, 3 c3, 4 c4, 6 c3, 12 c4, 24 c4), made once: the same floats as each step's
+        self._axes_f = tuple((c0, c1, c2, c3, c4, c5, 2 * c2, 3 * c3, 4 * c4, 6 * c3, 12 * c4,
+                              24 * c4) for c0, c1, c2, c3, c4, c5 in zip(*self._c.tolist()))
 
     @staticmethod
     def duration_for(p0, v0, p1, v1, v_max: float, a_max: float, min_s: float = 2.0) -> float:
@@ -58,30 +62,21 @@ class QuinticTransition:
         t_dv = 2.0 * dv / a_max
         return max(min_s, t_v, t_a, t_dv)
 
-    def _axes(self) -> tuple:
-        """Per axis, the polynomial's coefficients ``c0..c5`` and the products of the derivatives'
-        integer factors with them (``2 c2, 3 c3, 4 c4, 6 c3, 12 c4, 24 c4``), made once: the
-        same floats as each step's products."""
-        axes = self.__dict__.get("_axes_f")
-        if axes is None:
-            axes = self._axes_f = tuple((c0, c1, c2, c3, c4, c5, 2 * c2, 3 * c3, 4 * c4, 6 * c3,
-                                         12 * c4, 24 * c4)
-                                        for c0, c1, c2, c3, c4, c5 in zip(*self._c.tolist()))
-        return axes
-
     def sample_jerk_f(self, t_s: float) -> tuple[tuple, tuple]:
         """``(sample_f(t_s), jerk_f(t_s))`` in one: :meth:`sample`'s p, v, a (3-tuples of floats)
         and yaw, and the jerk, without arrays (the flight's path): the same operations per axis,
         so the same numbers."""
         t = float(t_s)
-        s = min(max(t, 0.0), self.duration_s)
+        s = 0.0 if 0.0 > t else t                       # min(max(t, 0.0), duration) without the calls
+        if self.duration_s < s:
+            s = self.duration_s
         s5, s20, s60 = s * 5, s * 20, s * 60          # (the left-to-right products s * 5 * c5, ...)
         p, v, a, j = zip(*[(c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5)))),
                             c1 + s * (c2x2 + s * (c3x3 + s * (c4x4 + s5 * c5))),
                             c2x2 + s * (c3x6 + s * (c4x12 + s20 * c5)),
                             c3x6 + s * (c4x24 + s60 * c5))
                            for c0, c1, c2, c3, c4, c5, c2x2, c3x3, c4x4, c3x6, c4x12, c4x24
-                           in self._axes()])
+                           in self._axes_f])
         u = s / self.duration_s
         yaw = _wrap(self.yaw0 + self.dyaw * (3 * u * u - 2 * u ** 3))
         if not 0.0 <= t <= self.duration_s:       # the jerk is 0 outside: the reference is held
