@@ -438,11 +438,11 @@ class LagCompensation:
             return self._rollout(p, (v0, v1, v2), (a00, a01, a02), (m0, m1, m2), roll, h, hz, dt_s)
         # predict_state's sums, the horizontal axes over h (tau), the vertical over hz (tau_z)
         key = (h, tau, hz, tau_z)
-        if key != self._gains_key:
+        if key != self._gains_key:                  # the horizons' gains, once per horizon
             self._gains_key = key
-            self._gains = horizon_gains(h, tau) + horizon_gains(hz, tau_z)
-        g1, g2, g1z, g2z = self._gains
-        hh, hhz = 0.5 * h * h, 0.5 * hz * hz
+            self._gains = horizon_gains(h, tau) + horizon_gains(hz, tau_z) + (0.5 * h * h,
+                                                                               0.5 * hz * hz)
+        g1, g2, g1z, g2z, hh, hhz = self._gains
         p0, p1, p2 = p[0], p[1], p[2]
         gx, gy, gz = ac[0] - m0, ac[1] - m1, ac[2] - m2
         return ((p0 + v0 * h + a00 * hh + gx * g2, p1 + v1 * h + a01 * hh + gy * g2,

@@ -106,11 +106,6 @@ def _finite(*arrays) -> bool:
     return True
 
 
-def _plus(v, r):
-    """``v + r`` for two 3-sequences of floats, as a tuple."""
-    return (v[0] + r[0], v[1] + r[1], v[2] + r[2])
-
-
 def _floats(a):
     """An array's components as a list of floats (a sequence as it is)."""
     return a.tolist() if type(a) is np.ndarray else a
@@ -242,7 +237,7 @@ class ControlStep:
         lag = self.lag
         if lag is None:
             if blend_r is not None:
-                v = _plus(v, blend_r)
+                v = (v[0] + blend_r[0], v[1] + blend_r[1], v[2] + blend_r[2])
             cmd = loop.update(ref.p, ref.v, ref.a, ref.yaw, p, v, dt_s, accel_offset=offset)
         else:
             if (lag.identify or lag.identify_delay) and math.isfinite(ref.t):   # identify
@@ -251,7 +246,7 @@ class ControlStep:
             # velocity's derivative); the blend's residual added to the predicted velocity
             p, v = lag.predict(p, v, age_s, dt_s)
             if blend_r is not None:
-                v = _plus(v, blend_r)
+                v = (v[0] + blend_r[0], v[1] + blend_r[1], v[2] + blend_r[2])
             rp, rv, ra = ref.p, ref.v, ref.a
             if type(rp) is not tuple or type(rv) is not tuple or type(ra) is not tuple:
                 rp, rv, ra = tuple(_floats(rp)), tuple(_floats(rv)), tuple(_floats(ra))
