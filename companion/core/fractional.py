@@ -147,6 +147,7 @@ class GrunwaldLetnikov:
         self._buf = np.zeros((2 * self.memory, self.channels))
         self._pos = 0
         self._out = np.zeros(self.channels)                # output buffer of _push
+        self._out_floats = memoryview(self._out).tolist    # its floats (cheaper than ndarray's)
         self._flat = self._buf.reshape(-1)                 # a view (reset/prime write in place)
         # scalar stores through a memoryview of the same memory: a third of numpy's item
         # assignment, the same doubles stored
@@ -174,18 +175,23 @@ class GrunwaldLetnikov:
         p = self._pos
         m = self.memory
         f = self._store         # scalar stores into the buffer: no array made from the list
-        k = self.channels * p
-        j = k + self.channels * m
-        for v in x:
-            f[k] = v
-            f[j] = v
-            k += 1
-            j += 1
+        c = self.channels
+        k = c * p
+        j = k + c * m
+        if c == 3:              # the position and attitude loops' 3 axes, written out
+            x0, x1, x2 = x
+            f[k] = f[j] = x0
+            f[k + 1] = f[j + 1] = x1
+            f[k + 2] = f[j + 2] = x2
+        else:
+            for v in x:
+                f[k] = f[j] = v
+                k += 1
+                j += 1
         # eq. 14's sum: the method form of np.dot (the same product, without the dispatch)
-        out = self._out
-        self._w_rev.dot(self._windows[p], out=out)
+        self._w_rev.dot(self._windows[p], out=self._out)
         self._pos = p + 1 if p + 1 < m else 0
-        return out.tolist()
+        return self._out_floats()
 
 
 class Identity:

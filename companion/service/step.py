@@ -95,17 +95,6 @@ _NAN3, _NAN5 = (math.nan,) * 3, (math.nan,) * 5     # StepInfo's defaults, for t
 OBSERVER_OFF, OBSERVER_ACTIVE, OBSERVER_FROZEN = 0, 1, 2
 
 
-def _finite_sum(*seqs) -> bool:
-    """The sum of every component of these flat sequences of floats is a finite float: then each
-    is finite (the one test on the flight's path). False for a nan or inf, an overflow or a
-    non-number: :func:`_finite` then looks component by component."""
-    try:
-        s = sum(seqs[0]) + sum(seqs[1]) + sum(seqs[2]) + sum(seqs[3])
-    except TypeError:
-        return False
-    return type(s) is float and math.isfinite(s)
-
-
 def _finite(*arrays) -> bool:
     """Every component of these 1-D arrays (or sequences) is finite (floats, no temporaries)."""
     isfinite = math.isfinite
@@ -116,11 +105,6 @@ def _finite(*arrays) -> bool:
     except TypeError:                 # not a flat sequence of numbers: the full check says why
         return False
     return True
-
-
-def _plus(v, r):
-    """``v + r`` for two 3-sequences of floats, as a tuple."""
-    return (v[0] + r[0], v[1] + r[1], v[2] + r[2])
 
 
 def _floats(a):
@@ -199,7 +183,17 @@ class ControlStep:
             q = q.tolist()
         if type(w) is ndarray:
             w = w.tolist()
-        if (not (_finite_sum(p, v, q, w) or _finite(p, v, q, w))
+        # the sum of every component a finite float: then each is finite (the one test on the
+        # flight's path); a nan or inf, an overflow or a non-number: _finite looks at each
+        try:
+            p0, p1, p2 = p
+            v0, v1, v2 = v
+            q0, q1, q2, q3 = q
+            w0, w1, w2 = w
+            s = p0 + p1 + p2 + v0 + v1 + v2 + q0 + q1 + q2 + q3 + w0 + w1 + w2
+        except (TypeError, ValueError):
+            s = None
+        if (not (type(s) is float and math.isfinite(s) or _finite(p, v, q, w))
                 or not 0.5 < math.hypot(*q) < 2.0):
             bad = check_finite(position=snap.p, velocity=snap.v, attitude=snap.q,
                                angular_velocity=snap.omega)
@@ -248,7 +242,7 @@ class ControlStep:
         sched = self.schedule
         if lag is None:
             if blend_r is not None:
-                v = _plus(v, blend_r)
+                v = (v[0] + blend_r[0], v[1] + blend_r[1], v[2] + blend_r[2])
             rp, rv = ref.p, ref.v
             if sched is not None:
                 rp, rv = self._scheduled(rp, rv, p, v, q, ref.t, observe, dt_s)
@@ -260,7 +254,7 @@ class ControlStep:
             # velocity's derivative); the blend's residual added to the predicted velocity
             p, v = lag.predict(p, v, age_s, dt_s)
             if blend_r is not None:
-                v = _plus(v, blend_r)
+                v = (v[0] + blend_r[0], v[1] + blend_r[1], v[2] + blend_r[2])
             rp, rv, ra = ref.p, ref.v, ref.a
             if type(rp) is not tuple or type(rv) is not tuple or type(ra) is not tuple:
                 rp, rv, ra = tuple(_floats(rp)), tuple(_floats(rv)), tuple(_floats(ra))
