@@ -269,7 +269,8 @@ def position_step_callable(controller: str, flight_s: float = 10.0):
 
 
 def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_s: float = 10.0,
-                         log_row: str = "values", outer_loop: str = "shipped"):
+                         log_row: str = "values", outer_loop: str = "shipped",
+                         delay_schedule: bool = True):
     """A zero-argument callable doing one whole flight control step per call, as ``companion fly``
     runs it each tick (the send left out): the phase's reference
     (:class:`~companion.service.reference.FlightReference`, with its due events), the
@@ -288,13 +289,19 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
 
     ``outer_loop="shipped"``: the outer-loop options (force observer, lag compensation, velocity
     blend) as companion.yaml ships them, each built as the service builds it, the observer learning
-    as it does while tracking; ``"off"``: none of them (the step the 1e-12 fixture holds)."""
+    as it does while tracking, and the delay schedule (companion.core.delay_schedule) with them
+    where companion.yaml ships it (``delay_schedule=False`` leaves it out: the shipped-options
+    fixture of tests/unit/test_flight_step_reference.py predates it, and over this open-loop
+    replay, where the recorded attitude does not answer the commands, its bank finds a delay that
+    is not there and moves ``k``; its cost per step is the same either way, so the bench times
+    it); ``"off"``: none of them (the step the 1e-12 fixture holds)."""
     import queue
     import argparse
 
     import numpy as np
 
     from companion import scenario as sc
+    from companion.core.delay_schedule import DelaySchedule
     from companion.service import cli_fly
     from companion.service import recorder as rec
     from companion.service.machine import HOVER_FUSED, State
@@ -325,14 +332,19 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
     lag = cfg.lag_compensation if shipped else None
     observer = cfg.force_observer if shipped else None
     blend = cfg.velocity_blend if shipped else None
+    schedule = cfg.delay_schedule if shipped and delay_schedule else None
     g = setup.vehicle.g
     control = ControlStep(pr.loop_ctl, setup.vehicle.mass_kg, g, cfg.limits,
                           setpoints=cfg.setpoints, inner_loop=cfg.inner_loop, attitude_loop=pr.att_loop,
                           lag=lag, force_observer=observer.build(g) if observer else None,
-                          velocity_blend=blend.build() if blend else None)
+                          velocity_blend=blend.build() if blend else None,
+                          delay_schedule=DelaySchedule(**schedule) if schedule else None)
     refs = FlightReference(setup.trajectory, cfg.step_s, min(flight_s, setup.trajectory.duration_s),
                            cfg.origin)
     refs.with_jerk = lag is not None
+    # (the delay schedule's three columns are not in the row: the shipped-options fixture of
+    # tests/unit/test_flight_step_reference.py predates them; at k = 1, as over this short
+    # flight, its setpoints are the step's without it to the bit)
     cols = rec.columns(pr.term_names, lag is not None, observer is not None)
     first = snap_at(0.0)
     refs.home = first.p.copy()
@@ -408,7 +420,8 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
             "trajectory": setup.trajectory_name, "rate_hz": 1.0 / cfg.step_s,
             "replayed_steps": len(snaps), "log_row": log_row,
             "outer_loop": {"force_observer": observer is not None, "lag_compensation": lag is not None,
-                           "velocity_blend": blend is not None}}
+                           "velocity_blend": blend is not None},
+            "delay_schedule": schedule is not None}
     return step, info
 
 

@@ -6,10 +6,11 @@ the attitude lag and the round trip ``D`` of the link (the uplink's latency, whi
 shows, and the downlink's beyond the telemetry age measured from the arrival),
 ``a(s) = e^{-D s} a_c / (1 + tau s)`` (:mod:`companion.core.lag_compensation`, 4). Per axis the
 plant the law sees is a double integrator behind that lag, ``L(s) = C(s) e^{-D s} / (s^2 (1 +
-tau s))``. The shipped gains leave about 20 deg of phase margin at the delay they fly with
-(PX4's own response: ``D`` about 0.04-0.05 s identified, ``tau`` 0.16-0.27 s); 0.1 s more (50 ms
-of radio latency each way) costs ``omega_c D`` = 0.47 rad at their crossover ``omega_c`` (0.74
-Hz) and the loop whirls there, at the tilt limit.
+tau s))``. The Z410 gains shipped before 2026-12-18 left about 20 deg of phase margin at the
+delay they fly with (PX4's own response: ``D`` about 0.04-0.05 s identified, ``tau`` 0.16-0.27
+s); 0.1 s more (50 ms of radio latency each way) costs ``omega_c D`` = 0.47 rad at their
+crossover ``omega_c`` (0.74 Hz) and the loop whirls there, at the tilt limit (the gains shipped
+since: crossover 0.66 Hz, :func:`crossover_rad_s` behind a 0.16 s lag).
 
 Time scaling restores the margin: for a double-integrator plant the law ``C_k(s) = k^2 C(s / k)``
 (``0 < k <= 1``) gives the same loop shape ``k`` times slower, the crossover at ``k omega_c`` with
@@ -149,7 +150,7 @@ class DelaySchedule:
     ``delay_s`` is the delay in use, ``k`` / ``k_z`` the scales (the flight log's values).
     ``attitude_tau_s`` is where the lag-only fit starts; ``thrust_tau_s`` the vertical's lag."""
 
-    def __init__(self, crossover_hz: float = 0.74, delay_ref_s: float = 0.15, k_min: float = 0.5,
+    def __init__(self, crossover_hz: float = 0.66, delay_ref_s: float = 0.15, k_min: float = 0.5,
                  k_rate: float = 1.0, vertical: bool = False, attitude_tau_s: float = 0.25,
                  thrust_tau_s: float = 0.05, delay_max_s: float = 0.3,
                  identify_window_s: float = 2.0, delay_rate: float = 0.5,

@@ -167,7 +167,7 @@ SCHEMA: dict = {
                              doc="time-scale the law's bandwidth by the identified round trip of "
                                  "the link (companion.core.delay_schedule); --delay-schedule "
                                  "overrides"),
-            "crossover_hz": Field(float, min=0.05, max=20.0, default=0.74,
+            "crossover_hz": Field(float, min=0.05, max=20.0, default=0.66,
                                   doc="the gains' crossover behind the attitude lag"),
             "delay_ref_s": Field(float, min=0.0, max=1.0, default=0.15,
                                  doc="the round trip the gains fly with as they are (k = 1 up to it)"),

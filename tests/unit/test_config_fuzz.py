@@ -206,13 +206,15 @@ def test_a_mutated_text_loads_or_is_refused_in_one_line(rel, workdir):
 
 def test_the_mutations_reach_both_outcomes(workdir):
     # GIVEN the document mutations of a vehicle file  THEN some load and some are refused (a
-    # fuzzer whose every mutant is refused at the top level would test nothing)
+    # fuzzer whose every mutant is refused at the top level would test nothing). Most mutants
+    # are refused: 30 examples drew only refusals on some runs under xdist (the examples a
+    # worker draws are not those of a single process), so 150 are drawn (about 1 s)
     rel = Path("vehicles") / "z410.yaml"
     doc = yaml.safe_load((CONFIG_DIR / rel).read_text(encoding="utf-8"))
     path = _target(workdir, rel)
     seen = set()
 
-    @settings(FUZZ, max_examples=30 * SCALE)
+    @settings(FUZZ, max_examples=150 * SCALE)
     @given(mutated_document(doc))
     def check(mutant):
         path.write_text(yaml.safe_dump(mutant, allow_unicode=True, sort_keys=False), encoding="utf-8")
