@@ -130,22 +130,23 @@ def body_z_xy(q) -> tuple[float, float]:
     return 2.0 * (x * z + w * y), 2.0 * (y * z - w * x)
 
 
-def _bank_step(bank, alphas, cxs, cys, ux: float, uy: float, mx: float, my: float) -> None:
+def _bank_step(bank, models, ux: float, uy: float, mx: float, my: float) -> None:
     """One step of an output-error bank (``bank``: a :class:`LagIdentifier` or
-    :class:`DelayIdentifier`): model ``i`` follows its input ``(cxs[i], cys[i])`` by ``alphas[i]``,
-    its error against the measurement ``(mx, my)`` weighted into ``bank._err``; the lag-free
-    model's (``(ux, uy)`` itself) into ``bank._e0``. (Written as comprehensions over the models,
-    the same operations in the same order as a loop over them: a third of the bytecodes.)"""
+    :class:`DelayIdentifier`): model ``i`` follows its input ``(cx, cy)`` by ``alpha`` (``models``:
+    ``(alpha, cx, cy)`` per model), its error against the measurement ``(mx, my)`` weighted into
+    ``bank._err``; the lag-free model's (``(ux, uy)`` itself) into ``bank._e0``."""
+    yx, yy, err = bank._yx, bank._yy, bank._err
     lam = bank._forget
     keep = 1.0 - lam
-    yx, yy = bank._yx, bank._yy
     if yx[0] != yx[0]:                          # first sample: the models start at the measurement
-        yx, yy = [mx] * N_CANDIDATES, [my] * N_CANDIDATES
-    yx = [y + a * (c - y) for y, a, c in zip(yx, alphas, cxs)]
-    yy = [y + a * (c - y) for y, a, c in zip(yy, alphas, cys)]
-    bank._yx, bank._yy = yx, yy
-    bank._err = [lam * e + keep * ((x - mx) * (x - mx) + (y - my) * (y - my))
-                 for e, x, y in zip(bank._err, yx, yy)]
+        for i in range(N_CANDIDATES):
+            yx[i], yy[i] = mx, my
+    for i, (a, cx, cy) in enumerate(models):
+        xi = yx[i] + a * (cx - yx[i])
+        yi = yy[i] + a * (cy - yy[i])
+        yx[i], yy[i] = xi, yi
+        dx, dy = xi - mx, yi - my
+        err[i] = lam * err[i] + keep * (dx * dx + dy * dy)
     dx, dy = ux - mx, uy - my
     bank._e0 = lam * bank._e0 + keep * (dx * dx + dy * dy)
     bank._weight = lam * bank._weight + keep
@@ -191,7 +192,7 @@ class LagIdentifier:
         mx, my = y
         if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(mx) and math.isfinite(my)):
             return self.tau_s
-        _bank_step(self, self._alpha, (ux,) * N_CANDIDATES, (uy,) * N_CANDIDATES, ux, uy, mx, my)
+        _bank_step(self, [(a, ux, uy) for a in self._alpha], ux, uy, mx, my)
         if self._weight > 0.5:                  # half a window of data at least
             self._estimate(dt_s)
         return self.tau_s
@@ -268,8 +269,8 @@ class DelayIdentifier:
         if n > keep_n:
             del buf[:n - keep_n]
             n = keep_n
-        us = [buf[-1 - k] if k < n else buf[0] for k in self._lag_steps]
-        _bank_step(self, self._alphas, [c[0] for c in us], [c[1] for c in us], ux, uy, mx, my)
+        _bank_step(self, [(a, *(buf[-1 - k] if k < n else buf[0]))
+                          for a, k in zip(self._alphas, self._lag_steps)], ux, uy, mx, my)
         if self._weight > 0.5 and n == keep_n:
             self._estimate(dt_s)
         return self.delay_s
