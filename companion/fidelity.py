@@ -482,8 +482,9 @@ def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None,
         if gains.is_file():     # the gains the recording flew (the shipped ones have changed since)
             cmd += ["--controller", str(gains.resolve())]
         # the companion as the recording flew it: it predates the outer-loop options (its
-        # meta.json has no outer_loop section), so all three are off whatever companion.yaml ships
-        cmd += ["--force-observer", "off", "--lag-compensation", "off", "--velocity-blend", "off"]
+        # meta.json has no outer_loop section), so all of them are off whatever companion.yaml ships
+        cmd += ["--force-observer", "off", "--lag-compensation", "off", "--velocity-blend", "off",
+                "--delay-schedule", "off"]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=_repo_root(), env=_env(), timeout=3600)
     lines = [ln for ln in proc.stdout.strip().splitlines() if ln.startswith("{")]
     if not lines:
