@@ -472,7 +472,5 @@ def replay(flight, controller: str | None = None, config_file: str | None = None
                      "another step than recorded")
     return ReplayRun(rec, tl, prov, v0, [(t - v0, f) for t, f in link.sent],
                      list(service.failsafes), log.events.items, log.csv.rows,
-                     FlightService.csv_columns(term_names, cfg.lag_compensation is not None,
-                                              cfg.force_observer is not None,
-                                              cfg.delay_schedule is not None),
+                     FlightService.csv_columns_for(term_names, cfg),
                      res.exit_code if res else None, notes)

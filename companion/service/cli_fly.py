@@ -342,9 +342,7 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
     simulated = not setup.connect_url
     say = say or _sayer()
     lag = cfg.lag_compensation
-    log = FlightLog(pr.log_root, FlightService.csv_columns(pr.term_names, lag is not None,
-                                                           cfg.force_observer is not None,
-                                                           cfg.delay_schedule is not None))
+    log = FlightLog(pr.log_root, FlightService.csv_columns_for(pr.term_names, cfg))
     say(f"flight log: {log.dir}")
     # the gain file as flown (replay uses it: a retuned preset must not change an old flight)
     log.write_text(GAINS_IN_LOG, Path(config.resolve_preset("gains", setup.controller_name))

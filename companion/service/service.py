@@ -146,6 +146,15 @@ class FlightService(Sequencer, FailsafeActions, ControlLoop):
                     force_observer: bool = False, schedule: bool = False) -> list[str]:
         return rec.header(rec.columns(term_names, lag, force_observer, schedule))
 
+    @staticmethod
+    def csv_columns_for(term_names: tuple[str, ...], settings) -> list[str]:
+        """The flight log's header for a flight flown with ``settings`` (its outer-loop options
+        decide the columns, as they decide the :class:`~companion.service.recorder.Recorder`'s):
+        the one place the log's writers take it from."""
+        return FlightService.csv_columns(term_names, settings.lag_compensation is not None,
+                                         settings.force_observer is not None,
+                                         settings.delay_schedule is not None)
+
     def _entered(self, old: State, event: Event, new: State) -> None:
         """After each transition of the machine: the entry actions, then wake who waits."""
         if new.phase != old.phase:

@@ -129,9 +129,7 @@ def fly_in_process(prepared, hook=None):
     from companion.service.service import FlightService
 
     pr = prepared
-    log = FlightLog(pr.log_root, FlightService.csv_columns(pr.term_names,
-                                                           pr.cfg.lag_compensation is not None,
-                                                           pr.cfg.force_observer is not None))
+    log = FlightLog(pr.log_root, FlightService.csv_columns_for(pr.term_names, pr.cfg))
     redirect_mavsdk_log(lambda level, text: log.events.write("mavsdk", level=level, text=text))
     link = MavsdkLink(tap=lambda n, s, c, f: log.tlog.put(n, s, c, f))
     svc = FlightService(pr.cfg, link, pr.setup.trajectory, pr.loop_ctl, pr.setup.vehicle.mass_kg,
