@@ -75,7 +75,7 @@ outer_loop:                 # options of the outer loop beyond the paper's law (
     tau_s: 0.3              # below 1 / tau_s the position's rate, above it the telemetry velocity
     limit_m_s: 1.0          # largest correction (a position reset is a jump, not a rate)
   delay_schedule:           # the law's bandwidth time-scaled by the identified round trip (companion/core/delay_schedule.py)
-    enabled: true           # --delay-schedule on|off (on since issue 9: lossy 19.18 -> 5.59 m s)
+    enabled: true           # --delay-schedule on|off (on since issue 9: lossy 8.34 -> 4.43 m s, README)
     crossover_hz: 0.66      # the gains' crossover behind the attitude lag (the whirl's frequency)
     delay_ref_s: 0.15       # the round trip the gains fly with as they are: k = 1 up to it
     k_min: 0.5              # lowest time scale
