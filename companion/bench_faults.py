@@ -494,15 +494,22 @@ def stalled_before_the_fault(case: Case, row: dict) -> bool:
     return case.expect_failsafe != "stale_telemetry"
 
 
+def left_offboard(plant_events) -> bool:
+    """The vehicle left OFFBOARD: for its own offboard-loss failsafe, or for the HOLD the service
+    asked for (the command got through where its acknowledgement and the heartbeats did not, as a
+    lossy link allows). Either way it is not left in OFFBOARD without a stream."""
+    return any("offboard lost" in e or "Offboard -> Hold (commanded)" in e for e in plant_events)
+
+
 def problems(case: Case, row: dict) -> list[str]:
     """What in ``row`` differs from the case's expected outcome (empty: the row holds)."""
     out = []
     if case.or_heartbeat_lost and row["failsafe"] == "heartbeat_lost":
         if row["exit_code"] != 5:
             out.append(f"heartbeat_lost with exit {row['exit_code']}, expected 5")
-        if row["failsafe_phase"] in _OFFBOARD_PHASES and \
-                not any("offboard lost" in e for e in row["plant_events"]):
-            out.append("heartbeat_lost, but the plant's offboard-loss failsafe did not act")
+        if row["failsafe_phase"] in _OFFBOARD_PHASES and not left_offboard(row["plant_events"]):
+            out.append("heartbeat_lost, but the vehicle did not leave OFFBOARD (no offboard-loss "
+                       "failsafe, no HOLD commanded)")
         return out + _gate_problems(row)
     if row.get("stalled"):
         # the machine stalled first: only what holds whatever the case (the gate, no command

@@ -29,8 +29,7 @@ def _plant_took_over(row) -> bool:
     service asked for at the trajectory's end (END_HOLD: the command got through, its
     acknowledgement and the heartbeats did not): either way it is not left in OFFBOARD without a
     stream."""
-    return any("offboard lost" in e or "Offboard -> Hold (commanded)" in e
-               for e in row["plant_events"])
+    return bench_faults.left_offboard(row["plant_events"])
 
 
 def _fly(case, tmp_path):
