@@ -21,8 +21,10 @@ ULogs, read with pyulog) gets its counterpart on the plant, side by side:
   recording's ratio of PX4's clock to the companion's (:func:`clock_ratio`: PX4 SITL ran 3 % slow
   in the recorded spiral): IAE per axis, the tracking error's share above 1 Hz,
   commanded-against-measured attitude percentiles, against the recorded ``spiral-attitude``
-  figures. Flown with the gains the recording flew (:data:`SPIRAL_GAINS` in the reference, when
-  it holds one), not the shipped ones.
+  figures. Flown with the gains the recording flew, not the shipped ones, where the reference
+  shows them (:func:`spiral_gains`: ``--spiral-gains``, else the flight log's own ``gains.yaml``,
+  which ``companion fly`` writes, else :data:`SPIRAL_GAINS` beside it); failing all three, the
+  configured controller, and the result says so (``gains_flown``, ``gains_source``).
 
 Medians over ``--seeds`` runs (the plant's seed is the run's index). The plant runs as
 subprocesses: nothing here imports ``hil``. ``--json``: the last line of stdout is the whole
@@ -464,8 +466,27 @@ def _tracking_iae(t, p, grid, P) -> dict:
 SPIRAL_GAINS = "spiral-attitude.gains.yaml"
 
 
+def spiral_gains(ref_dir: Path, explicit: str | None = None) -> tuple[Path | None, str]:
+    """The gain file the recorded spiral flew and where it was found: ``explicit`` (the CLI's
+    ``--spiral-gains``), the flight log's ``gains.yaml`` (``companion fly`` keeps the gain file as
+    flown there; the recording of 2026-12-17 predates it), :data:`SPIRAL_GAINS` beside the
+    recording; ``(None, why)`` when the reference shows none (the configured controller flies, and
+    the recording's meta.json names only its preset, whose gains may have changed since)."""
+    if explicit:
+        path = Path(explicit)
+        if not path.is_file():
+            raise FidelityError(f"--spiral-gains {explicit}: no such file")
+        return path, "--spiral-gains"
+    for path, source in ((ref_dir / "spiral-attitude.flight" / "gains.yaml", "the flight log's gains.yaml"),
+                         (ref_dir / SPIRAL_GAINS, SPIRAL_GAINS)):
+        if path.is_file():
+            return path, source
+    return None, ("not in the reference (its meta.json names only a preset): the configured "
+                  "controller flew, whose gains may not be the recording's")
+
+
 def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None,
-                fly_config: str | None = None) -> dict:
+                fly_config: str | None = None, gains_file: str | None = None) -> dict:
     rec_json = ref_dir / "spiral-attitude.json"
     try:
         rec = json.loads(rec_json.read_text())
@@ -475,12 +496,15 @@ def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None,
     clock = clock_ratio(ref_dir)
     cmd = [sys.executable, "-m", "hil", "lockstep", "--trajectory", "spiral", "--scenario", scenario,
            "--seeds", str(seeds), "--clock-ratio", str(clock["px4_s_per_companion_s"]), "--json"]
-    gains = ref_dir / SPIRAL_GAINS
+    if fly_config and not gains_file:       # the configuration's own controller, as before
+        gains, gains_source = None, f"the controller of --fly-config {fly_config}"
+    else:
+        gains, gains_source = spiral_gains(ref_dir, gains_file)
+    if gains is not None:       # the gains the recording flew (the shipped ones have changed since)
+        cmd += ["--controller", str(gains.resolve())]
     if fly_config:
         cmd += ["--config", fly_config]
     else:
-        if gains.is_file():     # the gains the recording flew (the shipped ones have changed since)
-            cmd += ["--controller", str(gains.resolve())]
         # the companion as the recording flew it: it predates the outer-loop options (its
         # meta.json has no outer_loop section), so all of them are off whatever companion.yaml ships
         cmd += ["--force-observer", "off", "--lag-compensation", "off", "--velocity-blend", "off",
@@ -490,6 +514,8 @@ def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None,
     if not lines:
         raise FidelityError(f"hil lockstep failed: {proc.stderr.strip()[-300:]}")
     out = json.loads(lines[-1])
+    flown = {"gains_flown": str(gains) if gains is not None else out.get("controller"),
+             "gains_source": gains_source}
     if out_dir:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
         (Path(out_dir) / "spiral-lockstep.json").write_text(json.dumps(out, indent=1))
@@ -497,7 +523,7 @@ def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None,
     failed = [{"seed": r["seed"], "reason": "not armed in offboard at the end"} for r in out["runs"] if not r["flew"]]
     if not runs:
         return {"recorded": {"iae": rec["iae"]}, "plant": None, "failed": failed, "checks": {},
-                "clock_ratio": clock}
+                "clock_ratio": clock, **flown}
     med = {a: float(np.median([r["iae"][a] for r in runs])) for a in ("x", "y", "z", "total")}
     share = {a: float(np.median([r["share_above_1hz"][a] for r in runs])) for a in AXES}
     att = {k: float(np.median([r["attitude_error"][k] for r in runs])) for k in ("p50_deg", "p95_deg")}
@@ -512,7 +538,7 @@ def part_spiral(ref_dir: Path, scenario: str, seeds: int, out_dir: Path | None,
                          "tracking_error": ref_fig.get("tracking_error")},
             "plant": {"iae": med, "share_above_1hz": share, "attitude_error": att,
                       "runs": [r["iae"] for r in runs]},
-            "clock_ratio": clock, "failed": failed, "checks": checks}
+            "clock_ratio": clock, "failed": failed, "checks": checks, **flown}
 
 
 def _lockstep_figures(run: dict) -> dict:
@@ -548,6 +574,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="the last line of stdout is JSON")
     p.add_argument("--fly-config", default=None, metavar="FILE",
                    help="companion.yaml for the spiral (lockstep) flights [the shipped one, its outer-loop options off as in the recording]")
+    p.add_argument("--spiral-gains", default=None, metavar="FILE",
+                   help="the gain file the recorded spiral flew [the reference's, if it shows one]")
     p.add_argument("--make-slice", default=None, metavar="DIR",
                    help="write the parts' topics of the reference's ULogs to DIR (for tests) and stop")
     return p
@@ -584,7 +612,8 @@ def run(args) -> int:
         if "native" in parts:
             result["native"] = part_native(ref, args.scenario, args.seeds)
         if "spiral" in parts:
-            result["spiral"] = part_spiral(ref, args.scenario, args.seeds, out_dir, args.fly_config)
+            result["spiral"] = part_spiral(ref, args.scenario, args.seeds, out_dir, args.fly_config,
+                                           args.spiral_gains)
     except FidelityError as e:
         print(str(e), file=sys.stderr)
         return 2
@@ -652,6 +681,7 @@ def format_result(r: dict) -> str:
         a, b = s["recorded"]["iae"], s["plant"]["iae"]
         lines.append(f"companion spiral (lockstep, the plant's clock at the recording's "
                      f"{s['clock_ratio']['px4_s_per_companion_s']:.4f} of the companion's):")
+        lines.append(f"  gains flown: {s.get('gains_flown')} ({s.get('gains_source')})")
         lines.append(f"  IAE x / y / z / total (m s): recorded {a['x']:.2f} / {a['y']:.2f} / "
                      f"{a['z']:.2f} / {a['total']:.2f}, plant {b['x']:.2f} / {b['y']:.2f} / {b['z']:.2f} / "
                      f"{b['total']:.2f}")

@@ -63,6 +63,9 @@ def test_pxs_own_position_control_on_the_spiral_matches_within_25_percent(fideli
 
 def test_the_companions_spiral_matches_px4_sitl_within_the_issues_thresholds(fidelity):
     checks = fidelity["spiral"]["checks"]
+    # the slice holds the recording's gains: those flew, not the shipped preset's
+    assert fidelity["spiral"]["gains_source"] == "spiral-attitude.gains.yaml", fidelity["spiral"]
+    assert fidelity["spiral"]["gains_flown"].endswith("spiral-attitude.gains.yaml")
     for name in ("total_iae_within_20pct", "horizontal_iae_within_20pct", "vertical_iae_within_30pct"):
         assert checks[name] is True, (name, fidelity["spiral"])
 
