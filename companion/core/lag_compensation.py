@@ -25,8 +25,9 @@ and gives the outer loop three corrections, each switchable:
    ``min_excitation_deg`` squared, and the best candidate explaining at least a fifth of it); the
    estimate moves towards it at most ``tau_rate`` seconds per second, within ``[tau_min_s,
    tau_max_s]``. Until then (and without ``identify``) ``tau`` is the configured value.
-2. **Prediction** of the state (p, v) to when the setpoint takes effect, ``h = age + delay_s +
-   horizon_tau * tau`` ahead (``age``: the measured age of the position message). Over the horizon
+2. **Prediction** of the state (p, v) to when the setpoint takes effect, ``h = age + D +
+   horizon_tau * tau`` ahead (``age``: the measured age of the position message; ``D``: the link's
+   round trip, 4). Over the horizon
    the acceleration is the one now, ``a_0``, plus what the commands already sent still have to
    bring, ``(a_c - a_m)(1 - exp(-s / tau))`` (``a_m``: the lag model's response to the commands):
 
@@ -35,29 +36,38 @@ and gives the outer loop three corrections, each switchable:
    ``G_2(h) = h^2 / 2 - tau h + tau^2 (1 - exp(-h / tau))``
 
    exact for a constant acceleration (``a_c = a_m``). The reference is taken to the same
-   instant, ``h_r = h - age = delay_s + horizon_tau * tau`` after the step's time (the
-   reference is the step's, the state ``age`` older): ``p_r + v_r h_r + a_r h_r^2 / 2 + j_r
-   h_r^3 / 6``, ``v_r + a_r h_r + j_r h_r^2 / 2`` (the error is the one the setpoint will meet,
-   not the present one plus the distance flown meanwhile). Taking the reference ``h`` ahead as
-   well, as this module first did, counted the age twice: the loop then drove the state of
-   ``age`` ago to the reference of now, and the vehicle ran ``v age`` ahead of the reference.
+   instant, ``h_r = d_up + horizon_tau * tau`` after the step's time: the state is ``age +
+   d_down`` older than the step (``d_down`` the downlink's share of ``D``, which no arrival time
+   shows), the setpoint takes effect ``d_up`` after it (the uplink's share), so ``h - h_r = age +
+   d_down`` (4): ``p_r + v_r h_r + a_r h_r^2 / 2 + j_r h_r^3 / 6``, ``v_r + a_r h_r + j_r h_r^2
+   / 2`` (the error is the one the setpoint will meet, not the present one plus the distance
+   flown meanwhile). Taking the reference ``h`` ahead as well, as this module first did, counted
+   the age twice (the vehicle ran ``v age`` ahead of the reference); taking it ``D`` ahead, as it
+   next did, counted the downlink twice (the vehicle ran ``v d_down`` ahead).
    ``a_0`` is a complementary estimate: the
    lag model's acceleration at high frequency, the measured one (the derivative of the telemetry
    velocity) at low frequency, ``a_0 = (1 - F) a_m + s F v`` with ``F = 1 / (1 + T_b s)``
    (``accel_blend_s``): no differentiated noise passes, and a force the model does not know (drag,
    wind) still shows in ``a_0`` after ``T_b``.
 3. **Lead** on the feed-forward: ``a_ref + tau j_ref`` (``j_ref`` the trajectory's jerk), the
-   inverse of the lag to first order, so that the acceleration realised is ``a_ref``; with
-   ``delay_s``, ``a_ref + (delay_s + tau) j_ref``, predicted or not (with ``horizon_tau`` 1 it is the
-   reference's acceleration at its horizon ``h_r``; with ``horizon_tau`` 0 the prediction covers
-   the age and ``delay_s`` and the lead still the lag); ``lead`` off keeps ``a_ref``.
+   inverse of the lag to first order, so that the acceleration realised is ``a_ref``; with a link,
+   ``a_ref + (d_up + tau) j_ref``, predicted or not: the command sent now is flown from ``d_up``
+   on and realised ``tau`` after that (with ``horizon_tau`` 1 it is the reference's acceleration
+   at its horizon ``h_r``; the downlink's share is the state's age, not the command's); ``lead``
+   off keeps ``a_ref``.
 
 4. **The delay** in front of the lag (a link's latency: the uplink's, which no message shows,
    and the downlink's beyond the age measured from the arrival): ``a(s) = e^{-D s} a_c / (1 + tau
-   s)``. Only the round trip ``D = d_up + d_down`` matters: the state is ``age + d_down`` old and
-   the setpoint takes effect ``d_up`` after it is sent, so the horizon is ``age + D``, and the
-   measured tilt, received now, is the response to the commands of ``D`` ago. With
-   ``identify_delay``, ``D`` (``delay_s`` in 2 and 3) is identified as ``tau`` is, by an output-
+   s)``, ``D = d_up + d_down`` the round trip. The state is ``age + d_down`` old and the setpoint
+   takes effect ``d_up`` after it is sent, so the state's horizon is ``age + D`` and the
+   reference's ``d_up``; the measured tilt, received now, is the response to the commands of
+   ``D`` ago. ``D = delay_s + r`` with ``r`` the link's round trip measured per step (``rtt_s``
+   of :meth:`LagCompensation.predict`, e.g. MAVLink TIMESYNC's, :mod:`companion.core.link_delay`;
+   nan: none, 0; at most ``MAX_RTT_S``) and ``delay_s`` what the link's does not show (the
+   autopilot's own latency). Which share of ``D`` is the uplink's no round trip tells:
+   ``uplink_share`` (``d_up = uplink_share D``, ``d_down = D - d_up``; 0.5 by default, an
+   assumption: a symmetric link). With
+   ``identify_delay``, ``D`` is identified (a measured round trip is then unused) as ``tau`` is, by an output-
    error bank (:class:`DelayIdentifier`): ``y_j' = (u(t - D_j) - y_j) / tau`` on the commanded
    tilt of ``D_j`` ago (``D_j`` evenly on ``[0, delay_max_s]``, ``tau`` the lag in use), the best
    (parabolic interpolation) approached at most ``delay_rate`` s per s from ``delay_s``. With
@@ -86,6 +96,8 @@ from companion.core.errors import ParameterError
 N_CANDIDATES = 9
 #: the telemetry age beyond which the prediction reaches no further (s)
 MAX_AGE_S = 0.5
+#: the measured round trip beyond which the prediction reaches no further (s)
+MAX_RTT_S = 0.5
 
 
 def _num(name: str, v, lo: float, hi: float, lo_open: bool = False) -> float:
@@ -317,7 +329,8 @@ class LagCompensation:
                  min_excitation_deg: float = 1.0, delay_s: float = 0.0, horizon_tau: float = 1.0,
                  accel_blend_s: float = 0.2, rate_filter_s: float = 0.0,
                  thrust_tau_s: float = 0.05, delay_predict: bool = False,
-                 identify_delay: bool = False, delay_max_s: float = 0.3, delay_rate: float = 0.05):
+                 identify_delay: bool = False, delay_max_s: float = 0.3, delay_rate: float = 0.05,
+                 uplink_share: float = 0.5):
         self.tau_min_s = _num("tau_min_s", tau_min_s, 0.0, 5.0, lo_open=True)
         self.tau_max_s = _num("tau_max_s", tau_max_s, self.tau_min_s, 5.0, lo_open=True)
         self.tau0_s = _num("attitude_tau_s", tau_s, self.tau_min_s, self.tau_max_s)
@@ -325,6 +338,7 @@ class LagCompensation:
         self.predict_on = bool(predict)
         self.lead_on = bool(lead)
         self.delay_s = _num("delay_s", delay_s, 0.0, 1.0)
+        self.uplink_share = _num("uplink_share", uplink_share, 0.0, 1.0)
         self.horizon_tau = _num("horizon_tau", horizon_tau, 0.0, 3.0)
         self.accel_blend_s = _num("accel_blend_s", accel_blend_s, 0.0, 60.0, lo_open=True)
         self.rate_filter_s = _num("rate_filter_s", rate_filter_s, 0.0, 1.0)
@@ -357,6 +371,8 @@ class LagCompensation:
         self.horizon_s = 0.0              # horizontal axes' horizon (the vertical: horizon_z_s)
         self.horizon_z_s = 0.0
         self.horizon_ref_s = self.horizon_ref_z_s = 0.0   # the reference's (less the age)
+        self.delay_used_s = self.round_trip()    # D of the last predict (s)
+        self.downlink_s = (1.0 - self.uplink_share) * self.delay_used_s   # its d_down (s)
         self.lead_f = (0.0, 0.0, 0.0)
         # coefficients computed once per dt_s (and tau): the same floats as computed each step
         self._pred_dt = self._cmd_key = self._gains_key = None
@@ -369,9 +385,18 @@ class LagCompensation:
 
     @property
     def delay_now_s(self) -> float:
-        """The delay in use beyond the telemetry age: identified (``identify_delay``) or
-        ``delay_s``."""
+        """The round trip in use beyond the telemetry age without a measured one: identified
+        (``identify_delay``) or ``delay_s``."""
         return self.delay_identifier.delay_s if self.identify_delay else self.delay_s
+
+    def round_trip(self, rtt_s: float = math.nan) -> float:
+        """``D`` (module docstring, 4): identified (``identify_delay``), else ``delay_s`` plus the
+        measured link round trip ``rtt_s`` (nan or negative: none; at most ``MAX_RTT_S``)."""
+        if self.identify_delay:
+            return self.delay_identifier.delay_s
+        if rtt_s > 0.0:                             # nan compares False
+            return self.delay_s + (rtt_s if rtt_s < MAX_RTT_S else MAX_RTT_S)
+        return self.delay_s
 
     def observe(self, q_meas, dt_s: float) -> None:
         """The attitude measured now (a unit 4-tuple) against the one commanded last step:
@@ -384,10 +409,11 @@ class LagCompensation:
         if self.identify_delay:
             self.delay_identifier.update(u, y, self.identifier.tau_s, dt_s)
 
-    def predict(self, p, v, age_s: float, dt_s: float):
+    def predict(self, p, v, age_s: float, dt_s: float, rtt_s: float = math.nan):
         """``(p, v)`` as the controller is to see them (3-tuples): predicted ``h`` ahead with
         ``predict``, the velocity low-passed with ``rate_filter_s``. ``age_s``: the position
-        message's age (nan or negative: 0)."""
+        message's age (nan or negative: 0); ``rtt_s``: the link's measured round trip (nan: none;
+        module docstring, 4)."""
         if dt_s != self._pred_dt:                   # the blend's coefficients, once per dt_s
             x = dt_s / self.accel_blend_s
             self._pred_dt = dt_s
@@ -401,7 +427,9 @@ class LagCompensation:
         if vlp is None:
             vlp = (v0, v1, v2)
         m0, m1, m2 = self._am
-        delay = self.delay_identifier.delay_s if self.identify_delay else self.delay_s  # delay_now_s
+        delay = self.round_trip(rtt_s)              # D, and its shares
+        up = self.uplink_share * delay
+        self.delay_used_s, self.downlink_s = delay, delay - up
         roll = 0
         if self.delay_predict and self.predict_on:
             # the commands in flight: the state is age + delay older than the setpoint's effect
@@ -432,9 +460,12 @@ class LagCompensation:
         # nan compares False: 0; beyond MAX_AGE_S (stale: the failsafe's business) no further
         age = (MAX_AGE_S if MAX_AGE_S < age_s else age_s) if age_s > 0.0 else 0.0   # min()'s
         tau, tau_z = self.identifier.tau_s, self.thrust_tau_s
-        hr = delay + self.horizon_tau * tau
-        hrz = delay + self.horizon_tau * tau_z
-        h, hz = age + hr, age + hrz
+        # the reference to when the setpoint takes effect (d_up after the step), the state
+        # (age + d_down older than the step) to the same instant
+        hr = up + self.horizon_tau * tau
+        hrz = up + self.horizon_tau * tau_z
+        back = age + self.downlink_s
+        h, hz = back + hr, back + hrz
         self.horizon_s, self.horizon_z_s = h, hz
         self.horizon_ref_s, self.horizon_ref_z_s = hr, hrz
         ac = self._ac
@@ -488,8 +519,8 @@ class LagCompensation:
     def reference(self, p_ref, v_ref, a_ref, jerk):
         """The reference the controller is to track, ``(p, v, a)`` (3-tuples; ``jerk`` None:
         taken as 0): with ``predict``, p and v at the horizon of the last :meth:`predict` less
-        the telemetry age (the reference is the step's own, the state ``age`` older); with
-        ``lead``, the acceleration ``a_ref + (delay_s + tau) j``."""
+        the state's own age (``age + d_down``: the reference is the step's own); with ``lead``,
+        the acceleration ``a_ref + (d_up + tau) j`` (``d_up`` the last :meth:`predict`'s)."""
         j0, j1, j2 = jerk if jerk is not None else (0.0, 0.0, 0.0)
         f0, f1, f2 = a_ref
         if self.predict_on:
@@ -507,9 +538,9 @@ class LagCompensation:
         if not self.lead_on:
             self.lead_f = (0.0, 0.0, 0.0)
             return p_ref, v_ref, a_ref
-        # the whole of delay + tau: the share of it the reference was taken ahead by is the
-        # acceleration's there, the rest is the lag's inverse (predict or not, the same lead)
-        d = self.delay_identifier.delay_s if self.identify_delay else self.delay_s  # delay_now_s
+        # d_up + tau: the share of it the reference was taken ahead by is the acceleration's
+        # there, the rest is the lag's inverse (predict or not, the same lead)
+        d = self.delay_used_s - self.downlink_s
         h, hz = d + self.identifier.tau_s, d + self.thrust_tau_s
         lx, ly, lz = h * j0, h * j1, hz * j2
         self.lead_f = (lx, ly, lz)

@@ -15,8 +15,9 @@ import pytest
 import yaml
 
 from companion.config import ConfigError
-from companion.core.lag_compensation import (DelayIdentifier, LagCompensation, LagIdentifier, body_z_xy,
-                                             horizon_gains, predict_state)
+from companion.core.errors import ParameterError
+from companion.core.lag_compensation import (MAX_RTT_S, DelayIdentifier, LagCompensation, LagIdentifier,
+                                             body_z_xy, horizon_gains, predict_state)
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -391,12 +392,60 @@ def test_the_lead_is_delay_plus_tau_times_jerk_whatever_the_horizon():
     jerk = (0.6, -0.3, 0.1)
     p, v, a = (5.0, 0.0, -2.0), (0.0, 2.5, -0.25), (-1.25, 0.0, 0.0)
     for horizon_tau in (0.0, 0.5, 1.0):
+        # (the whole delay the uplink's: the setpoint takes effect 0.02 s after it is sent)
         lc = LagCompensation(0.27, predict=True, lead=True, horizon_tau=horizon_tau, delay_s=0.02,
-                             thrust_tau_s=0.04)
+                             thrust_tau_s=0.04, uplink_share=1.0)
         lc.predict(p, v, 0.015, 0.01)
         ra = lc.reference(p, v, a, jerk)[2]
         lead = (0.29, 0.29, 0.06)
         assert ra == pytest.approx(tuple(a[i] + lead[i] * jerk[i] for i in range(3)), abs=1e-12)
+
+
+@pytest.mark.parametrize("horizon_tau", [0.0, 1.0])
+@pytest.mark.parametrize("d_up,d_down,delay_s", [(0.03, 0.05, 0.0), (0.05, 0.05, 0.02),
+                                                 (0.0, 0.08, 0.0), (0.08, 0.0, 0.01)])
+def test_on_a_link_the_state_and_the_reference_meet_when_the_setpoint_takes_effect(
+        horizon_tau, d_up, d_down, delay_s):
+    # GIVEN a vehicle flying exactly on a constant-velocity reference, its telemetry 0.02 s old
+    # after it arrived and d_down older than that (the downlink), its setpoints taking effect d_up
+    # after they are sent; the link's round trip measured as d_up + d_down less the delay_s that
+    # the configuration adds, the split known
+    dt, age, tau, v = 0.01, 0.02, 0.25, (2.5, -1.0, 0.25)
+    rtt = d_up + d_down - delay_s
+    lc = LagCompensation(tau, predict=True, lead=True, horizon_tau=horizon_tau, delay_s=delay_s,
+                         uplink_share=d_up / (d_up + d_down), thrust_tau_s=0.05)
+    jerk = (0.4, 0.0, -0.2)
+    for k in range(200):
+        t = k * dt
+        sample = tuple(v[i] * (t - age - d_down) for i in range(3))
+        pp, vv = lc.predict(sample, v, age, dt, rtt)
+        rp, rv, _ = lc.reference(tuple(v[i] * t for i in range(3)), v, (0.0, 0.0, 0.0), None)
+        lc.commanded((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), dt)
+    # THEN both are at one instant, d_up (and horizon_tau tau) after the step: no error
+    assert rp == pytest.approx(pp, abs=1e-9) and rv == pytest.approx(vv, abs=1e-9)
+    ahead = (d_up + horizon_tau * tau, d_up + horizon_tau * tau, d_up + horizon_tau * 0.05)
+    assert rp == pytest.approx(tuple(v[i] * (t + ahead[i]) for i in range(3)), abs=1e-9)
+    assert lc.delay_used_s == pytest.approx(d_up + d_down) and lc.downlink_s == pytest.approx(d_down)
+    # and the lead is the uplink's share and the lag, not the round trip
+    ra = lc.reference(rp, rv, (0.0, 0.0, 0.0), jerk)[2]
+    assert ra == pytest.approx(((d_up + tau) * 0.4, 0.0, -(d_up + 0.05) * 0.2), abs=1e-12)
+
+
+def test_the_measured_round_trip_is_split_evenly_by_default_and_bounded():
+    lc = LagCompensation(0.2, horizon_tau=0.0, delay_s=0.01)
+    lc.predict((0.0,) * 3, (1.0, 0.0, 0.0), 0.0, 0.01, 0.1)
+    assert lc.delay_used_s == pytest.approx(0.11) and lc.downlink_s == pytest.approx(0.055)
+    assert lc.horizon_s == pytest.approx(0.11) and lc.horizon_ref_s == pytest.approx(0.055)
+    for nothing in (math.nan, -1.0, 0.0):          # no round trip measured: delay_s alone
+        lc.predict((0.0,) * 3, (1.0, 0.0, 0.0), 0.0, 0.01, nothing)
+        assert lc.delay_used_s == pytest.approx(0.01)
+    lc.predict((0.0,) * 3, (1.0, 0.0, 0.0), 0.0, 0.01, 7.0)   # a stalled answer: bounded
+    assert lc.delay_used_s == pytest.approx(0.01 + MAX_RTT_S)
+    ident = LagCompensation(0.2, identify_delay=True, delay_s=0.04)
+    ident.predict((0.0,) * 3, (1.0, 0.0, 0.0), 0.0, 0.01, 0.1)   # identified: the measured unused
+    assert ident.delay_used_s == pytest.approx(0.04)
+    with pytest.raises(ParameterError, match="uplink_share"):
+        LagCompensation(0.2, uplink_share=1.5)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -448,7 +497,8 @@ def test_the_delay_estimate_is_bounded_rate_limited_and_kept_without_excitation(
 def test_the_lag_compensation_identifies_the_delay_from_attitudes_and_uses_it():
     dt, tau = 0.01, 0.2
     u, y = _delayed_response(0.1, tau, dt, 6000)
-    lc = LagCompensation(tau, identify_delay=True, delay_rate=0.5, horizon_tau=0.0)
+    # (the whole delay taken as the uplink's: the lead is then the whole of it)
+    lc = LagCompensation(tau, identify_delay=True, delay_rate=0.5, horizon_tau=0.0, uplink_share=1.0)
     for k in range(1, len(u)):
         lc.commanded((0.0, 0.0, 0.0), _tilted(*u[k - 1]), dt)
         lc.observe(_tilted(*y[k]), dt)
