@@ -61,7 +61,7 @@ outer_loop:                 # options of the outer loop beyond the paper's law (
     identify_window_s: 10.0
     tau_rate: 0.05          # s per s
     min_excitation_deg: 1.0
-    delay_s: 0.0            # the link's latency beyond the measured age (unknown: 0)
+    delay_s: 0.0            # the round trip beyond the measured age and the measured link's (unknown: 0)
     horizon_tau: 0.0         # 0: the state predicted over the telemetry age (+ delay_s) only
     accel_blend_s: 0.2      # measured acceleration below 1 / this, the lag model's above
     thrust_tau_s: 0.05      # vertical: the thrust's own lag (motors), not the attitude's
@@ -70,6 +70,9 @@ outer_loop:                 # options of the outer loop beyond the paper's law (
     identify_delay: false   # identify delay_s on line (the round trip the age does not show)
     delay_max_s: 0.3        # its upper bound
     delay_rate: 0.05        # its fastest change, s per s
+    link_rtt: measured      # measured: the link's round trip (TIMESYNC at 1 Hz) added to delay_s; off: delay_s alone
+    uplink_share: 0.5       # the uplink's share of the round trip (0.5: a symmetric link, an assumption): the
+                            # state is predicted by age + round trip, the reference by this share of it
   velocity_blend:           # the error rate made of the tracked position's own rate (companion/core/velocity_blend.py)
     enabled: true           # --velocity-blend on|off (on since issue 9)
     tau_s: 0.3              # below 1 / tau_s the position's rate, above it the telemetry velocity

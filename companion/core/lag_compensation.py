@@ -62,8 +62,8 @@ and gives the outer loop three corrections, each switchable:
    takes effect ``d_up`` after it is sent, so the state's horizon is ``age + D`` and the
    reference's ``d_up``; the measured tilt, received now, is the response to the commands of
    ``D`` ago. ``D = delay_s + r`` with ``r`` the link's round trip measured per step (``rtt_s``
-   of :meth:`LagCompensation.predict`, e.g. MAVLink TIMESYNC's, :mod:`companion.core.link_delay`;
-   nan: none, 0; at most ``MAX_RTT_S``) and ``delay_s`` what the link's does not show (the
+   of :meth:`LagCompensation.predict` with ``measured_rtt``, e.g. MAVLink TIMESYNC's,
+   :mod:`companion.core.link_delay`; nan: none, 0; at most ``MAX_RTT_S``) and ``delay_s`` what the link's does not show (the
    autopilot's own latency). Which share of ``D`` is the uplink's no round trip tells:
    ``uplink_share`` (``d_up = uplink_share D``, ``d_down = D - d_up``; 0.5 by default, an
    assumption: a symmetric link). With
@@ -330,7 +330,7 @@ class LagCompensation:
                  accel_blend_s: float = 0.2, rate_filter_s: float = 0.0,
                  thrust_tau_s: float = 0.05, delay_predict: bool = False,
                  identify_delay: bool = False, delay_max_s: float = 0.3, delay_rate: float = 0.05,
-                 uplink_share: float = 0.5):
+                 uplink_share: float = 0.5, measured_rtt: bool = False):
         self.tau_min_s = _num("tau_min_s", tau_min_s, 0.0, 5.0, lo_open=True)
         self.tau_max_s = _num("tau_max_s", tau_max_s, self.tau_min_s, 5.0, lo_open=True)
         self.tau0_s = _num("attitude_tau_s", tau_s, self.tau_min_s, self.tau_max_s)
@@ -339,6 +339,7 @@ class LagCompensation:
         self.lead_on = bool(lead)
         self.delay_s = _num("delay_s", delay_s, 0.0, 1.0)
         self.uplink_share = _num("uplink_share", uplink_share, 0.0, 1.0)
+        self.measured_rtt = bool(measured_rtt)
         self.horizon_tau = _num("horizon_tau", horizon_tau, 0.0, 3.0)
         self.accel_blend_s = _num("accel_blend_s", accel_blend_s, 0.0, 60.0, lo_open=True)
         self.rate_filter_s = _num("rate_filter_s", rate_filter_s, 0.0, 1.0)
@@ -390,11 +391,12 @@ class LagCompensation:
         return self.delay_identifier.delay_s if self.identify_delay else self.delay_s
 
     def round_trip(self, rtt_s: float = math.nan) -> float:
-        """``D`` (module docstring, 4): identified (``identify_delay``), else ``delay_s`` plus the
-        measured link round trip ``rtt_s`` (nan or negative: none; at most ``MAX_RTT_S``)."""
+        """``D`` (module docstring, 4): identified (``identify_delay``), else ``delay_s`` plus, with
+        ``measured_rtt``, the measured link round trip ``rtt_s`` (nan or negative: none; at most
+        ``MAX_RTT_S``)."""
         if self.identify_delay:
             return self.delay_identifier.delay_s
-        if rtt_s > 0.0:                             # nan compares False
+        if self.measured_rtt and rtt_s > 0.0:       # nan compares False
             return self.delay_s + (rtt_s if rtt_s < MAX_RTT_S else MAX_RTT_S)
         return self.delay_s
 

@@ -37,7 +37,8 @@ LAG_COMPENSATION: dict = {
                                 doc="identify only while the command leads the vehicle by this "
                                     "much (rms tilt)"),
     "delay_s": Field(float, min=0.0, max=0.5, default=0.0,
-                     doc="prediction horizon beyond the telemetry age and horizon_tau * tau"),
+                     doc="round trip beyond the telemetry age and the measured link's (link_rtt): "
+                         "the state predicted by age + it, the reference by its uplink share"),
     "horizon_tau": Field(float, min=0.0, max=2.0, default=1.0,
                          doc="share of tau in the prediction horizon"),
     "accel_blend_s": Field(float, min=0.05, max=10.0, default=0.2,
@@ -56,6 +57,13 @@ LAG_COMPENSATION: dict = {
                          doc="upper bound of the identified delay"),
     "delay_rate": Field(float, min=0.0, max=1.0, default=0.05,
                         doc="fastest change of the identified delay, s per s"),
+    "link_rtt": Field(str, choices=("measured", "off"), default="off",
+                      doc="measured: the link's round trip (MAVLink TIMESYNC, 1 Hz) added to "
+                          "delay_s each step; off: delay_s alone (identify_delay: the identified)"),
+    "uplink_share": Field(float, min=0.0, max=1.0, default=0.5,
+                          doc="the uplink's share of the round trip (the setpoint takes effect "
+                              "that much after it is sent; the rest is the state's age beyond its "
+                              "arrival); 0.5: a symmetric link (an assumption)"),
 }
 
 SCHEMA: dict = {
@@ -346,6 +354,7 @@ def lag_compensation(data: dict, switch: str | None = None, file: str = "compani
     if lc.get("identify_delay") and not lc["delay_s"] <= lc.get("delay_max_s", 0.3):
         raise ConfigError(file, key + "delay_s", f"at most delay_max_s ({lc['delay_max_s']})",
                           lc["delay_s"])
+    lc["measured_rtt"] = lc.pop("link_rtt", "off") == "measured"
     return LagCompensation(lc.pop("attitude_tau_s"), **lc)
 
 

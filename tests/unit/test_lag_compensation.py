@@ -413,7 +413,7 @@ def test_on_a_link_the_state_and_the_reference_meet_when_the_setpoint_takes_effe
     dt, age, tau, v = 0.01, 0.02, 0.25, (2.5, -1.0, 0.25)
     rtt = d_up + d_down - delay_s
     lc = LagCompensation(tau, predict=True, lead=True, horizon_tau=horizon_tau, delay_s=delay_s,
-                         uplink_share=d_up / (d_up + d_down), thrust_tau_s=0.05)
+                         uplink_share=d_up / (d_up + d_down), thrust_tau_s=0.05, measured_rtt=True)
     jerk = (0.4, 0.0, -0.2)
     for k in range(200):
         t = k * dt
@@ -432,7 +432,7 @@ def test_on_a_link_the_state_and_the_reference_meet_when_the_setpoint_takes_effe
 
 
 def test_the_measured_round_trip_is_split_evenly_by_default_and_bounded():
-    lc = LagCompensation(0.2, horizon_tau=0.0, delay_s=0.01)
+    lc = LagCompensation(0.2, horizon_tau=0.0, delay_s=0.01, measured_rtt=True)
     lc.predict((0.0,) * 3, (1.0, 0.0, 0.0), 0.0, 0.01, 0.1)
     assert lc.delay_used_s == pytest.approx(0.11) and lc.downlink_s == pytest.approx(0.055)
     assert lc.horizon_s == pytest.approx(0.11) and lc.horizon_ref_s == pytest.approx(0.055)
@@ -441,7 +441,10 @@ def test_the_measured_round_trip_is_split_evenly_by_default_and_bounded():
         assert lc.delay_used_s == pytest.approx(0.01)
     lc.predict((0.0,) * 3, (1.0, 0.0, 0.0), 0.0, 0.01, 7.0)   # a stalled answer: bounded
     assert lc.delay_used_s == pytest.approx(0.01 + MAX_RTT_S)
-    ident = LagCompensation(0.2, identify_delay=True, delay_s=0.04)
+    off = LagCompensation(0.2, horizon_tau=0.0, delay_s=0.01)    # not measured: unused
+    off.predict((0.0,) * 3, (1.0, 0.0, 0.0), 0.0, 0.01, 0.1)
+    assert off.delay_used_s == pytest.approx(0.01)
+    ident = LagCompensation(0.2, identify_delay=True, delay_s=0.04, measured_rtt=True)
     ident.predict((0.0,) * 3, (1.0, 0.0, 0.0), 0.0, 0.01, 0.1)   # identified: the measured unused
     assert ident.delay_used_s == pytest.approx(0.04)
     with pytest.raises(ParameterError, match="uplink_share"):
