@@ -4,7 +4,7 @@
         [--rate-hz HZ] [--force-observer on|off] [--lag-compensation on|off]
         [--velocity-blend on|off] [--delay-schedule on|off] [--inner-loop autopilot|companion] [--config FILE]
         [--controller NAME] [--duration S] [--latency-ms MS] [--settle-s S] [--clock-ratio R]
-        [--log-csv FILE] [--truth-csv FILE] [--speed] [--json]
+        [--link-rtt measured|off] [--log-csv FILE] [--truth-csv FILE] [--speed] [--json]
 
 A measuring tool for the outer loop (issue 9), not a flight: no MAVSDK, no flight sequence, no
 take-off, no real-time loop. The plant (:class:`hil.plant.Plant`, the scenario's autopilot
@@ -23,6 +23,12 @@ numbers. What is the same as ``companion fly``:
   sent it; the age of the position message goes to the step;
 - the setpoints are SET_ATTITUDE_TARGET messages packed with pymavlink and fed to the plant, which
   is armed and put in its offboard mode (PX4 OFFBOARD, ArduPilot GUIDED) first;
+- the link's round trip is measured as the service's MAVSDK adapter measures it: TIMESYNC
+  requests (``tc1`` 0, ``ts1`` the companion's clock, tagged) at
+  :data:`companion.core.link_delay.REQUEST_HZ` through the same link as the setpoints (the
+  scenario's ``link``), the plant's answers back through it (and ``--latency-ms``), matched by
+  :class:`companion.core.link_delay.RoundTrip`, whose estimate goes to the step (``rtt_s``) as the
+  service's does (``--link-rtt`` overrides ``outer_loop.lag_compensation.link_rtt``);
 - each command (the stream rates, the arm, the mode) is sent as MAVSDK sends it: again after
   :data:`COMMAND_TIMEOUT_S` without its COMMAND_ACK, at most :data:`COMMAND_RETRIES` times (the
   ``confirmation`` field counting), so that a lossy link (the scenario's ``link``, both ways) can
@@ -103,6 +109,9 @@ def _parser() -> argparse.ArgumentParser:
                         "the autopilot's estimate starts off the truth where the scenario has an estimator)")
     p.add_argument("--clock-ratio", type=float, default=1.0,
                    help="plant seconds per second of the companion's clock (default 1; a slow SITL < 1)")
+    p.add_argument("--link-rtt", choices=("measured", "off"), default=None,
+                   help="the lag compensation adds the measured round trip [companion.yaml: "
+                        "outer_loop.lag_compensation.link_rtt]")
     p.add_argument("--log-csv", default=None,
                    help="write the trajectory's rows (t_s, e_x_m e_y_m e_z_m, hover_thrust_norm) here")
     p.add_argument("--truth-csv", default=None, help="write the plant's ground-truth CSV here")
@@ -168,6 +177,7 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
     from pymavlink.dialects.v20 import common as mavlink
 
     from companion.core import metrics, quaternion as quat
+    from companion.core.link_delay import REQUEST_HZ, RoundTrip
     from companion.service.hover_thrust import FirstOrderLowPass, HoverThrustEstimator
     from companion.service.step import ControlStep, Reference
     from companion.service.telemetry import Telemetry
@@ -202,6 +212,8 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
         thr_lag = FirstOrderLowPass(max(cfg.thrust_lag_s, 1e-6))
         tele = Telemetry(cfg.hover_filter_tau_s)
         snap = tele.snap
+        link_rtt = RoundTrip()
+        share = lag.uplink_share if lag is not None else 0.5
 
         gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
         rx = mavlink.MAVLink(None)
@@ -280,7 +292,8 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
         step = 0
         last_hb = None
         rows_t, rows_ref, rows_est, rows_true, rows_qc, rows_qm = [], [], [], [], [], []
-        rows_now, rows_hover = [], []
+        rows_now, rows_hover, rows_rtt, rows_back = [], [], [], []
+        next_sync = 0.0
         cpu0 = time.process_time()
         cpu_plant = 0.0
 
@@ -324,16 +337,22 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
                         last_hb = msg
                     elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
                         acknowledged(msg.command, msg.result)
+                    elif mid == mavlink.MAVLINK_MSG_ID_TIMESYNC and msg.tc1 != 0:
+                        link_rtt.answer(msg.ts1, rx_s)
                 if commands:
                     resend_due()
             cpu_plant += time.process_time() - c0
             now = step / hz
             age = now - snap.position_rx_s if snap.position_rx_s is not None else math.nan
+            if now >= next_sync:            # the service's TIMESYNC requests, off the step's path
+                next_sync = now + 1.0 / REQUEST_HZ
+                plant.feed(gcs.timesync_encode(0, link_rtt.request(now)).pack(gcs))
+            rtt = link_rtt.estimate(now)
             # settling: the start point held (as the service's transition ends there, its t
             # negative), then the trajectory; the metrics are of the trajectory only
             ref = (reference(t, lag is not None) if j >= 0 else
                    Reference(p0, zero, zero, yaw0, t, zero if lag is not None else None))
-            setp, _info = control.compute(snap, ref, hover.h, dt_c, age, observe=shown)
+            setp, _info = control.compute(snap, ref, hover.h, dt_c, age, observe=shown, rtt_s=rtt)
             send(setp)
             # the hover-thrust estimate, as FlightService._update_hover fuses it while tracking
             if shown and cfg.hover_estimate and math.isfinite(snap.acc_up):
@@ -350,6 +369,9 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
             rows_qc.append(np.array(setp.q, dtype=float))
             rows_qm.append(snap.q.copy())
             rows_hover.append(hover.h)
+            rows_rtt.append(rtt)
+            # the estimate's own time: its arrival less the downlink's share of the round trip
+            rows_back.append((age if age > 0.0 else 0.0) + (1.0 - share) * (rtt if rtt > 0.0 else 0.0))
         cpu = time.process_time() - cpu0
         mode = (None if last_hb is None else
                 {"armed": bool(last_hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
@@ -365,6 +387,12 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
     m_est = metrics.tracking_metrics(ts, pref, pest)
     m_true = metrics.tracking_metrics(ts, pref, ptrue)
     m_now = metrics.tracking_metrics(ts, pref, np.array(rows_now))
+    # the reference at the estimate's own time as the companion reckons it (its arrival less the
+    # downlink's share of the measured round trip) minus the estimate: flight.csv's ea_*_m
+    p_back = np.array([traj.sample_f(t - b)[0] for t, b in zip(rows_t, rows_back)], dtype=float)
+    m_aligned = metrics.tracking_metrics(ts, p_back, pest)
+    rtt_rows = np.array(rows_rtt, dtype=float)
+    rtt_ok = rtt_rows[np.isfinite(rtt_rows)]
     att = _attitude_error_deg(np.array(rows_qc), np.array(rows_qm))
     # the whole rotation between commanded and measured (heading included), as companion
     # fidelity measures the recorded flight's
@@ -397,7 +425,11 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
             "flew": bool(mode and mode["armed"] and mode["offboard"]),
             "command_retries": retries, "mode_wait_s": round(waited * dt_c, 6),
             "estimate": {**block(m_est), "share_above_1hz": share}, "truth": block(m_true),
-            "estimate_now": block(m_now), "clock_ratio": clock_ratio,
+            "estimate_now": block(m_now), "estimate_aligned": block(m_aligned), "clock_ratio": clock_ratio,
+            "link_rtt_s": round(float(np.median(rtt_ok)), 6) if rtt_ok.size else None,
+            "link_rtt_measured": bool(lag is not None and lag.measured_rtt),
+            "timesync": {"requests": link_rtt.requests, "answers": link_rtt.answers,
+                         "steps_without": int(rtt_rows.size - rtt_ok.size)},
             "attitude_error_deg": {"p50": round(float(np.percentile(att, 50)), 3),
                                    "p95": round(float(np.percentile(att, 95)), 3),
                                    "rotation_p50": round(float(np.percentile(rot, 50)), 3),
@@ -420,6 +452,8 @@ _MEDIAN_KEYS = (("estimate", "iae_total_m_s"), ("estimate", "rms_3d_m"), ("estim
                 ("truth", "iae_total_m_s"), ("truth", "rms_3d_m"), ("truth", "max_dev_m"),
                 ("estimate_now", "iae_total_m_s"), ("estimate_now", "rms_3d_m"),
                 ("estimate_now", "max_dev_m"),
+                ("estimate_aligned", "iae_total_m_s"), ("estimate_aligned", "rms_3d_m"),
+                ("estimate_aligned", "max_dev_m"),
                 ("attitude_error_deg", "p50"), ("attitude_error_deg", "p95"),
                 ("attitude_error_deg", "rotation_p50"), ("attitude_error_deg", "rotation_p95"))
 
@@ -428,7 +462,7 @@ def medians(runs: list[dict]) -> dict:
     out: dict = {}
     for a, b in _MEDIAN_KEYS:
         out.setdefault(a, {})[b] = round(statistics.median(r[a][b] for r in runs), 4)
-    for a in ("estimate", "truth", "estimate_now"):
+    for a in ("estimate", "truth", "estimate_now", "estimate_aligned"):
         out[a]["iae_m_s"] = [round(statistics.median(r[a]["iae_m_s"][i] for r in runs), 4) for i in range(3)]
     out["estimate"]["share_above_1hz"] = [round(statistics.median(r["estimate"]["share_above_1hz"][i] for r in runs), 5)
                                           for i in range(3)]
@@ -480,6 +514,8 @@ def main(argv: list[str] | None = None) -> int:
     runs = []
     for i, seed in enumerate(seeds):
         pr = pr0 if i == 0 else cli_fly.prepare(_flight_args(a))    # fresh controller memories
+        if a.link_rtt is not None and pr.cfg.lag_compensation is not None:
+            pr.cfg.lag_compensation.measured_rtt = a.link_rtt == "measured"
         try:
             r = fly(pr, scenario, a.scenario, seed, a.duration, a.latency_ms / 1e3, a.settle_s, a.clock_ratio,
                     log_csv=_per_seed(a.log_csv, seed, len(seeds)),
@@ -502,7 +538,8 @@ def main(argv: list[str] | None = None) -> int:
                                 "duration_s", "latency_ms", "settle_s", "clock_ratio", "force_observer",
                                 "lag_compensation", "velocity_blend", "delay_schedule")}
     keys = ("seed", "flew", "estimate", "truth", "estimate_now", "attitude_error_deg",
-            "hover_thrust_end", "mode_end", "command_retries", "mode_wait_s", "delay_schedule_end")
+            "hover_thrust_end", "mode_end", "command_retries", "mode_wait_s", "delay_schedule_end",
+            "estimate_aligned", "link_rtt_s", "link_rtt_measured", "timesync")
     out["runs"] = [{k: r[k] for k in keys + (("speed",) if a.speed else ())} for r in runs]
     if len(runs) > 1:
         out["median"] = medians(runs)

@@ -58,6 +58,10 @@ class _Collector:
         self.next_is_heartbeat = False
 
 
+#: ArduPilot's own TIMESYNC requests, one per this many seconds (GCS_MAVLINK _timesync_request)
+ARDUPILOT_TIMESYNC_S = 10.0
+
+
 def _link_faults(link: dict) -> LinkFaults:
     def opt(v):
         return -1.0 if v is None else float(v)
@@ -176,6 +180,8 @@ class Plant:
             })
         self.messages_in = 0
         self.bad_packets_in = 0
+        self._timesync_every_s = ARDUPILOT_TIMESYNC_S if autopilot == "ardupilot" else 0.0
+        self._timesync_sent_s = 0.0
 
     # =================================================================================== lockstep
     def feed(self, data: bytes) -> None:
@@ -231,8 +237,14 @@ class Plant:
                 self.send(self.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
             return
         if mtype == "TIMESYNC":
+            # a request (tc1 0) is answered at once with tc1 the autopilot's clock in ns at
+            # microsecond resolution and ts1 echoed: PX4 (MavlinkTimesync::handle_message:
+            # hrt_absolute_time() * 1000, sent back to the requester) and ArduPilot
+            # (GCS_MAVLINK::handle_timesync: the receive time, micros64() * 1000, broadcast) alike,
+            # as the plant handles a packet when it is received; an answer (tc1 != 0) is one to
+            # ArduPilot's own requests (below), whose round trip ArduPilot only logs
             if msg.tc1 == 0:
-                self.send(self.mav.timesync_encode(int(self.t_s * 1e9), msg.ts1))
+                self.send(self.mav.timesync_encode(int(self.t_s * 1e6) * 1000, msg.ts1))
             return
         self.autopilot.handle(msg)
 
@@ -302,6 +314,11 @@ class Plant:
         self.x = self.model.step_flat(x, c1, c2, c3, c4, self.dt_s, w[0], w[1], w[2], td[0], td[1], td[2])
         if self.steps % 2 == 0:
             self.telemetry.due(self.t_s)
+            if self._timesync_every_s and self.t_s - self._timesync_sent_s > self._timesync_every_s:
+                # ArduPilot broadcasts a TIMESYNC request of its own every 10 s (GCS_MAVLINK::
+                # update_receive: ts1 micros64() * 1000 + its system id); PX4 sends none
+                self._timesync_sent_s = self.t_s
+                self.send(self.mav.timesync_encode(0, int(self.t_s * 1e6) * 1000 + self.system_id))
         if self.truth is not None and self.steps % self._truth_div == 0:
             self.truth.state(self.t_s, ap.mode_name(), ap.armed, self.x, cas.thrust_norm, w)
 

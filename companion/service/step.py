@@ -165,13 +165,14 @@ class ControlStep:
         return setp, StepInfo(q_target=setp.q)
 
     def compute(self, snap, ref: Reference, hover_norm: float, dt_s: float, age_s: float = math.nan,
-                observe: bool = False):
+                observe: bool = False, rtt_s: float = math.nan):
         """The setpoint for ``ref`` from the telemetry in ``snap`` (``p``, ``v``, ``q``, ``omega``),
         and its :class:`StepInfo`. Raises :class:`~companion.service.setpoint.UnsafeSetpoint`
         (a :class:`~companion.core.errors.NonFiniteError` for NaN/inf) for what must not be sent.
         ``age_s``: the position message's age (the lag compensation's prediction); ``observe``:
         the autopilot flies the thrust this step sends (the force observer learns and feeds only
-        then)."""
+        then); ``rtt_s``: the link's measured round trip (nan: none; the lag compensation's ``D``
+        with ``link_rtt: measured``)."""
         # the telemetry as plain floats, once (the snapshot's arrays are read once per step)
         p, v, q, w = snap.p, snap.v, snap.q, snap.omega
         ndarray = np.ndarray
@@ -252,7 +253,7 @@ class ControlStep:
                 lag.observe(sp.unit4(q), dt_s)
             # the prediction on the telemetry as it is (its measured acceleration is the
             # velocity's derivative); the blend's residual added to the predicted velocity
-            p, v = lag.predict(p, v, age_s, dt_s)
+            p, v = lag.predict(p, v, age_s, dt_s, rtt_s)
             if blend_r is not None:
                 v = (v[0] + blend_r[0], v[1] + blend_r[1], v[2] + blend_r[2])
             rp, rv, ra = ref.p, ref.v, ref.a
