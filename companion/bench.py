@@ -270,7 +270,7 @@ def position_step_callable(controller: str, flight_s: float = 10.0):
 
 def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_s: float = 10.0,
                          log_row: str = "values", outer_loop: str = "shipped",
-                         delay_schedule: bool = True):
+                         delay_schedule: bool = True, link_columns: bool = True):
     """A zero-argument callable doing one whole flight control step per call, as ``companion fly``
     runs it each tick (the send left out): the phase's reference
     (:class:`~companion.service.reference.FlightReference`, with its due events), the
@@ -346,6 +346,8 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
     # tests/unit/test_flight_step_reference.py predates them; at k = 1, as over this short
     # flight, its setpoints are the step's without it to the bit)
     cols = rec.columns(pr.term_names, lag is not None, observer is not None)
+    if not link_columns:        # the row as it was before the link's round trip was measured
+        cols = rec.ColumnList([c for c in cols if c.names[0] not in rec.LINK_COLUMNS])
     first = snap_at(0.0)
     refs.home = first.p.copy()
     p0, v0, a0, yaw0 = refs.sample(0.0)

@@ -409,6 +409,9 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
         hover, stats, reason = result.hover_thrust_norm, result.stats, result.reason
     summary = {"trajectory": setup.trajectory_name, "controller": setup.controller_name,
                "iae": m["iae"], "rms": m["rms"], "max": m["max"],
+               # the held error's (above: reference now - newest estimate) and the aligned one's
+               # (the reference at the estimate's own time - the estimate; None without ea_*)
+               "aligned": m["aligned"],
                "failsafes": failsafes, "log_dir": str(log.dir),
                "exit_code": code, "reason": reason, "completed": completed,
                "tracked_s": m["tracked_s"],
@@ -420,7 +423,7 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
                "lag_compensation": lag is not None, "lag_tau_s": lag.tau_s if lag else None,
                # the delay beyond the telemetry age at the end (identified with identify_delay;
                # the per-step horizon, age + delay, is the log's lag_horizon_s)
-               "lag_delay_s": lag.delay_now_s if lag else None,
+               "lag_delay_s": lag.delay_used_s if lag else None,
                "force_observer": observer, "velocity_blend": blend,
                "delay_schedule": cfg.delay_schedule,
                "wall_s": round(time.time() - started, 2), "process": process}

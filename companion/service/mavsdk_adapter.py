@@ -16,6 +16,7 @@ executor (see ``docs/service.md`` and the MAVSDK notes):
 - messages are read with ``MavlinkDirect.subscribe_message``; the callback (MAVSDK's thread)
   stamps the arrival time, decodes the JSON and hands the pair to the loop. A catch-all
   subscription and every send feed the flight log's tlog (``tap``);
+- the link's round trip: TIMESYNC's, off the loop (:mod:`companion.service.timesync`);
 - HEARTBEAT is read by one subscription of the link's own, made at discovery: ``connect`` returns
   once it holds the vehicle's heartbeat (the one after the heartbeat MAVSDK discovered the system
   by, which MAVSDK keeps to itself), and every new ``stream("HEARTBEAT")`` starts with the latest
@@ -36,6 +37,7 @@ from mavsdk.plugins.action import Action, ActionResult
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkDirectResult, MavlinkMessage
 from mavsdk.plugins.param import Param, ParamError
 
+from companion.service import timesync
 from companion.service.clock import Clock, LoopClock, perf_s, stamper
 from companion.service.link import CommandDenied, LinkError
 
@@ -100,6 +102,7 @@ class MavsdkLink:
         self._hb_subs: list[tuple[asyncio.AbstractEventLoop, asyncio.Queue]] = []
         self._closed = False
         self.send_errors = 0
+        self._ts_task = self._ts_handle = None      # start_timesync's
 
     @staticmethod
     async def _blocking(fn, *args):
@@ -447,13 +450,21 @@ class MavsdkLink:
         busy.submit(send)
         return await fut
 
+    def start_timesync(self, estimator) -> None:
+        """The link's round trip into ``estimator`` (a core.link_delay.RoundTrip) until closed."""
+        if self._ts_task is None:
+            self._ts_handle = self._subscribe("TIMESYNC", timesync.answers(estimator))
+            self._ts_task = timesync.start(self.send_message, self.clock, estimator, lambda: self._closed)
+
     # -- teardown -----------------------------------------------------------------------------
     def close(self) -> None:
         """Stop every subscription and release MAVSDK (idempotent)."""
         if self._closed:
             return
         self._closed = True
-        for handle in (self._tap_handle, self._hb_handle):
+        if self._ts_task is not None:
+            self._ts_task.cancel()
+        for handle in (self._tap_handle, self._hb_handle, self._ts_handle):
             if self._direct is not None and handle is not None:
                 self._direct.unsubscribe_message(handle)
         if self._mavsdk is not None:

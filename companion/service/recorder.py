@@ -20,6 +20,8 @@ import numpy as np
 from companion.service.step import StepInfo
 
 AX = ("x", "y", "z")
+#: the first names of the columns the link's measured round trip brought (ea_*: the aligned error)
+LINK_COLUMNS = ("ea_x_m", "link_rtt_s", "lag_delay_s")
 QX = ("w", "x", "y", "z")
 NAN3 = (math.nan,) * 3
 
@@ -39,6 +41,7 @@ class Row:
     late_s: float
     compute_s: float
     latency_s: float
+    rtt_s: float = math.nan  # the link's measured round trip (TIMESYNC), nan: none
 
 
 class FrozenSnapshot:
@@ -93,6 +96,25 @@ def _error(r: Row):
     return (p[0] - s[0], p[1] - s[1], p[2] - s[2])
 
 
+def _aligned(down_share: float):
+    """The tracking error at the estimate's own time: the reference there (its arrival, less the
+    downlink's share ``down_share`` of the measured round trip) minus the estimate. The reference
+    is the step's, taken back ``b`` by its derivatives (``p - v b + a b^2 / 2 - j b^3 / 6``; ``b``
+    is at most the stale-telemetry limit plus a round trip, tenths of a second)."""
+    def get(r: Row):
+        ref = r.info.reference
+        rx = r.snap.position_rx_s
+        if ref is None or rx is None:
+            return NAN3
+        age, rtt = r.now_s - rx, r.rtt_s
+        b = (age if age > 0.0 else 0.0) + (down_share * rtt if rtt > 0.0 else 0.0)
+        p, v, a, s = ref.p, ref.v, ref.a, r.snap.p
+        j = ref.j if ref.j is not None else (0.0, 0.0, 0.0)
+        b2, b3 = 0.5 * b * b, b * b * b / 6.0
+        return tuple(float(p[i] - b * v[i] + b2 * a[i] - b3 * j[i] - s[i]) for i in range(3))
+    return get
+
+
 def _term(name: str):
     def get(r: Row):
         cmd = r.info.command
@@ -102,7 +124,7 @@ def _term(name: str):
 
 
 def columns(term_names: tuple[str, ...], lag: bool = False, force_observer: bool = False,
-            schedule: bool = False) -> "ColumnList":
+            schedule: bool = False, uplink_share: float = 0.5) -> "ColumnList":
     """The flight log's columns. ``t_s``: trajectory time while tracking (nan otherwise, so that
     ``companion report`` and the metrics see the tracking part only); ``t_phase_s``: time in the
     phase's own reference (negative during the transition); ``t_loop_s``: control-grid time since
@@ -113,7 +135,11 @@ def columns(term_names: tuple[str, ...], lag: bool = False, force_observer: bool
     ``force_obs_state`` (0 reset / not fusing, 1 fusing, 2 frozen: a limit acted). ``schedule``
     (``outer_loop.delay_schedule.enabled``): the identified round trip ``sched_delay_s`` and the
     time scales ``sched_k`` (horizontal) and ``sched_k_z``. A flight without these options has
-    the columns it always had."""
+    the columns it always had. ``e_*_m``: the reference at the step minus the newest estimate
+    (held: the estimate is its age and the downlink older); ``ea_*_m``: the reference at the
+    estimate's own time minus it (aligned: its arrival less the downlink's share, ``1 -
+    uplink_share``, of ``link_rtt_s``, the link's round trip measured with TIMESYNC, nan until
+    measured); with ``lag``, ``lag_delay_s``: the round trip its prediction used."""
     cols = [
         Column(("t_s",), lambda r: (r.info.t if r.tracking else math.nan,)),
         Column(("t_phase_s",), lambda r: (r.info.t,)),
@@ -132,6 +158,7 @@ def columns(term_names: tuple[str, ...], lag: bool = False, force_observer: bool
         Column(("thrust_n",), lambda r: (_cmd(r, "thrust_n", math.nan),)),
         _per_axis("rate_cmd_{}_rad_s", lambda r: r.setp.body_rates if r.setp.body_rates is not None else NAN3),
         _per_axis("e_{}_m", _error),
+        _per_axis("ea_{}_m", _aligned(1.0 - uplink_share)),
         _per_axis("accel_cmd_{}_m_s2", lambda r: _cmd(r, "accel_f", NAN3)),
     ]
     cols += [_per_axis(f"term_{n}_{{}}_m_s2", _term(n)) for n in term_names]
@@ -140,6 +167,7 @@ def columns(term_names: tuple[str, ...], lag: bool = False, force_observer: bool
         Column(("acc_up_m_s2",), lambda r: (r.snap.acc_up,)),
         Column(("position_age_s",), lambda r: (_age(r.now_s, r.snap.position_rx_s),)),
         Column(("attitude_age_s",), lambda r: (_age(r.now_s, r.snap.attitude_rx_s),)),
+        Column(("link_rtt_s",), lambda r: (r.rtt_s,)),
         Column(("late_s",), lambda r: (r.late_s,)),
         Column(("compute_s",), lambda r: (r.compute_s,)),
         Column(("send_latency_s",), lambda r: (r.latency_s,)),
@@ -150,6 +178,7 @@ def columns(term_names: tuple[str, ...], lag: bool = False, force_observer: bool
     if lag:
         cols.append(Column(("lag_horizon_s", "lag_tau_s", "lag_lead_x_m_s2", "lag_lead_y_m_s2",
                             "lag_lead_z_m_s2"), lambda r: r.info.lag))
+        cols.append(Column(("lag_delay_s",), lambda r: (r.info.lag_delay_s,)))
     if force_observer:
         cols += [_per_axis("force_obs_{}_m_s2", lambda r: r.info.force_f),
                  Column(("force_obs_state",), lambda r: (r.info.observer_state,))]
@@ -188,10 +217,11 @@ class Recorder:
     log (``None``: nothing is written). A writer that fails once is turned off, never raised."""
 
     def __init__(self, log, term_names: tuple[str, ...], say: Callable[[str], None],
-                 lag: bool = False, force_observer: bool = False, schedule: bool = False):
+                 lag: bool = False, force_observer: bool = False, schedule: bool = False,
+                 uplink_share: float = 0.5):
         self.log = log
         self.say = say
-        self.columns = columns(term_names, lag, force_observer, schedule)
+        self.columns = columns(term_names, lag, force_observer, schedule, uplink_share)
         self.events_on = log is not None
         self.rows_on = log is not None
         # a real flight log's row writer thread (the fakes and replay's log take rows at once)

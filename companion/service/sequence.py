@@ -184,6 +184,9 @@ class Sequencer:
         self._check_abort()
         self.owner.autopilot = link.autopilot
         self.event("connected", url=cfg.connect_url, autopilot=link.autopilot)
+        timesync = getattr(link, "start_timesync", None)
+        if timesync is not None:         # the link's round trip (a link without it: none, nan)
+            timesync(self.link_rtt)
         self.say(f"autopilot found ({link.autopilot})")
         tm = self.telemetry
         locked = cfg.loop_sync == "telemetry"

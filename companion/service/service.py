@@ -33,6 +33,7 @@ import traceback
 from typing import Callable
 
 from companion.core.delay_schedule import DelaySchedule
+from companion.core.link_delay import RoundTrip
 from companion.core.errors import NonFiniteError
 from companion.core import quaternion as quat
 from companion.service import recorder as rec
@@ -103,7 +104,11 @@ class FlightService(Sequencer, FailsafeActions, ControlLoop):
         self.marker = AttemptMarker(settings.attempt_marker)
         self.recorder = rec.Recorder(log, term_names, self.say, lag=lag is not None,
                                      force_observer=observer is not None,
-                                     schedule=schedule is not None)
+                                     schedule=schedule is not None,
+                                     uplink_share=lag.uplink_share if lag is not None else 0.5)
+        # the link's round trip (TIMESYNC, measured by the link when it can: start_timesync)
+        self.link_rtt = RoundTrip()
+        self._rtt_s = math.nan               # its estimate at the present step
         self.stats = StepStats()
         self.failsafes: list[dict] = []
         self.verdict: Verdict | None = None   # the failsafe being handled (the first one raised)
@@ -301,7 +306,7 @@ class FlightService(Sequencer, FailsafeActions, ControlLoop):
         # estimate does); a takeover or a failsafe stops the stream or levels (no observer)
         return self.control.compute(self.snap, ref, self._hover_norm(), self.cfg.step_s,
                                     now_s - rx if rx is not None else math.nan,
-                                    observe=self.machine.state in HOVER_FUSED)
+                                    observe=self.machine.state in HOVER_FUSED, rtt_s=self._rtt_s)
 
     def _update_hover(self, setp) -> None:
         """Fuse the vertical response (only while the autopilot flies our thrust)."""
@@ -380,6 +385,7 @@ class FlightService(Sequencer, FailsafeActions, ControlLoop):
             return
         if self.verdict is None and not self._check_link(now_s):
             return
+        self._rtt_s = self.link_rtt.estimate(now_s)
         try:
             setp, info = self._control_step(now_s)
         except Exception as exc:          # non-finite values or a bug in a step: never send it
@@ -401,7 +407,7 @@ class FlightService(Sequencer, FailsafeActions, ControlLoop):
             self._track_rows += 1
         self.recorder.row(rec.Row(self._grid_k * self.cfg.step_s, int(self.phase), tracking,
                                   self.snap, setp, info, self._hover_norm(), now_s, late_s,
-                                  compute, latency))
+                                  compute, latency, self._rtt_s))
 
     # ------------------------------------------------------------------ run
     async def run(self, install_signals: bool = True) -> FlightResult:
@@ -453,8 +459,13 @@ class FlightService(Sequencer, FailsafeActions, ControlLoop):
             self._clear_attempt_marker()     # only a clean, landed end clears the operator gate
         self.exit_code = code
         tracked = self._track_rows * self.cfg.step_s
+        stats = self.stats.as_dict()
+        rt = self.link_rtt
+        end = rt.estimate(self.clock.now())
+        stats["timesync"] = {"requests": rt.requests, "answers": rt.answers, "ignored": rt.ignored,
+                             "rtt_end_s": end if math.isfinite(end) else None}
         return FlightResult(code, self.reason or ("ok" if code == 0 else "error"), self.failsafes,
-                            tracked, self.stats.as_dict(), self._hover_norm(),
+                            tracked, stats, self._hover_norm(),
                             completed=self.machine.happened(Event.TRAJECTORY_DONE))
 
     def _sequence_ended(self, seq: asyncio.Task) -> tuple[int, bool]:

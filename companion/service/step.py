@@ -78,6 +78,7 @@ class StepInfo:
     observer_state: int = 0                  # OBSERVER_OFF / _ACTIVE / _FROZEN
     blend_r: tuple = (math.nan,) * 3         # the velocity blend's residual added (m/s NED), or nan
     schedule: tuple = (math.nan,) * 3        # the delay schedule's delay_s, k, k_z, or nan
+    lag_delay_s: float = math.nan            # the lag compensation's round trip D used, or nan
 
     @property
     def q_d(self) -> np.ndarray | None:
@@ -296,7 +297,7 @@ class ControlStep:
             sched.commanded(q_target)
             sched_v = (sched.delay_s, sched.k, sched.k_z)
         return setp, StepInfo(ref, cmd, q_target, thrust_norm, lag_v, force_v, state, blend_r,
-                              sched_v)
+                              sched_v, lag.delay_used_s if lag is not None else math.nan)
 
     def _scheduled(self, rp, rv, p, v, q, t: float, observe: bool, dt_s: float):
         """The delay schedule's step: the identification while the autopilot flies the setpoints

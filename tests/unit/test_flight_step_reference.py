@@ -38,9 +38,10 @@ def _flat(fields: dict) -> list[float]:
 
 def _replay(inner_loop: str, outer_loop: str, n_want: int):
     """``flight_step_callable``'s 3 s flight on the reference's gains, every step: its info, the
-    fields and the rows as arrays (without the delay schedule, which the fixtures predate)."""
+    fields and the rows as arrays (without the delay schedule and the link's round-trip columns,
+    which the fixtures predate: no round trip is measured here, so the setpoints are the same)."""
     fn, info = bench.flight_step_callable(str(GAINS), inner_loop, flight_s=3.0, outer_loop=outer_loop,
-                                          delay_schedule=False)
+                                          delay_schedule=False, link_columns=False)
     assert info["replayed_steps"] == n_want
     out = [fn() for _ in range(info["replayed_steps"])]
     fields = np.array([_flat(f) for f, _ in out], dtype=float)
