@@ -333,6 +333,23 @@ class Provenance:
                 "trajectory": self.trajectory, "vehicle": self.vehicle}
 
 
+class RecordedRoundTrip:
+    """The link's round trip as the flight measured it, for the replayed steps: each step's
+    ``link_rtt_s`` as flight.csv logged it (the row whose step ran last at or before ``now``; nan
+    before the first). It stands in for the service's
+    :class:`companion.core.link_delay.RoundTrip` (the recording has no TIMESYNC of ours to
+    replay), so that the lag compensation predicts over the round trip it flew with."""
+
+    def __init__(self, row_tau: np.ndarray, rtt_s: np.ndarray, v0: float):
+        self._tau = np.asarray(row_tau, dtype=float) + v0
+        self._rtt = np.asarray(rtt_s, dtype=float)
+        self.requests = self.answers = self.ignored = 0
+
+    def estimate(self, t_s: float) -> float:
+        i = int(np.searchsorted(self._tau, t_s + 1e-6, side="right")) - 1
+        return float(self._rtt[i]) if i >= 0 else math.nan
+
+
 def _flown(meta: dict, option: str) -> str:
     """An outer-loop option's switch as the flight flew it: meta.json records each (its settings,
     or null when off) since the option exists; a flight without the key was flown without it
@@ -443,6 +460,8 @@ def replay(flight, controller: str | None = None, config_file: str | None = None
     service = FlightService(cfg, link, setup.trajectory, loop_ctl, setup.vehicle.mass_kg,
                             setup.vehicle.g, attitude_loop=att_loop, log=log, say=lambda text: None,
                             term_names=term_names, clock=clock)
+    if "link_rtt_s" in rec.csv:          # measured in flight (logs from before: none, nan)
+        service.link_rtt = RecordedRoundTrip(tl.row_tau, rec.csv["link_rtt_s"], v0)
     result_box: dict = {}
 
     async def main():

@@ -6,6 +6,8 @@ import yaml
 
 from companion import report
 from companion.config import resolve_preset
+from companion.replay import compare as cp
+from companion.replay.replay import replay
 from tests.hil.conftest import merge
 from tests.hil.test_fly_support import last_json, only_flight_dir, run_cli, settings_file
 
@@ -27,7 +29,8 @@ def test_on_a_slow_link_the_log_has_the_measured_round_trip_and_the_aligned_erro
                    timeout_s=140)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = last_json(proc.stdout)
-    cols = report.read_csv(only_flight_dir(tmp_path / "flights") / "flight.csv")
+    flight = only_flight_dir(tmp_path / "flights")
+    cols = report.read_csv(flight / "flight.csv")
     trk = cols["phase"] == 4
     rtt = cols["link_rtt_s"][trk]
     # THEN the round trip was measured all through the tracking: twice the one-way latency
@@ -47,3 +50,7 @@ def test_on_a_slow_link_the_log_has_the_measured_round_trip_and_the_aligned_erro
     # the summary names both
     assert out["aligned"] is not None and set(out["aligned"]["iae"]) == {"x", "y", "z", "total"}
     assert out["loop"]["timesync"]["answers"] > 0
+    # and the flight replays to its setpoints: each step given the round trip it measured
+    run = replay(flight)
+    c = cp.compare([(t.tau, t.msg.fields) for t in run.tl.sent], run.sent, run.tl.step_s, cp.Thresholds())
+    assert c.n > 500 and c.first_divergence_s is None and c.max_quat_angle_rad <= 1e-6
