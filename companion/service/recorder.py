@@ -176,9 +176,9 @@ def columns(term_names: tuple[str, ...], lag: bool = False, force_observer: bool
         Column(("saturated",), lambda r: (int(bool(_cmd(r, "saturated", False))),)),
     ]
     if lag:
+        cols.append(Column(("lag_delay_s",), lambda r: (r.info.lag_delay_s,)))
         cols.append(Column(("lag_horizon_s", "lag_tau_s", "lag_lead_x_m_s2", "lag_lead_y_m_s2",
                             "lag_lead_z_m_s2"), lambda r: r.info.lag))
-        cols.append(Column(("lag_delay_s",), lambda r: (r.info.lag_delay_s,)))
     if force_observer:
         cols += [_per_axis("force_obs_{}_m_s2", lambda r: r.info.force_f),
                  Column(("force_obs_state",), lambda r: (r.info.observer_state,))]

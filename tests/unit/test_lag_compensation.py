@@ -347,9 +347,27 @@ def test_bounds_out_of_order_are_refused_when_it_is_on(tmp_path):
     assert e.value.key == "outer_loop.lag_compensation.delay_s"
 
 
+def test_the_measured_round_trip_and_its_split_come_from_the_settings(tmp_path):
+    from companion.service import settings as st
+
+    lc = st.lag_compensation(st.load(_settings_file(tmp_path, lambda d: d.update(
+        link_rtt="measured", uplink_share=0.3))), "on")
+    assert lc.measured_rtt and lc.uplink_share == 0.3
+    lc = st.lag_compensation(st.load(_settings_file(tmp_path, lambda d: d.update(link_rtt="off"))), "on")
+    assert not lc.measured_rtt
+    # settings from before the keys (a flight's meta.json): not measured, the even split
+    data = st.load(_settings_file(tmp_path, lambda d: d.update(link_rtt="off")))
+    for key in ("link_rtt", "uplink_share"):
+        del data["outer_loop"]["lag_compensation"][key]
+    lc = st.lag_compensation(data, "on")
+    assert not lc.measured_rtt and lc.uplink_share == 0.5
+
+
 @pytest.mark.parametrize("mutate,key", [
     (lambda d: d.update(predict=1), "outer_loop.lag_compensation.predict"),
     (lambda d: d.update(tau_min_s=0.5, tau_max_s=0.4), "outer_loop.lag_compensation.tau_min_s"),
+    (lambda d: d.update(link_rtt="sometimes"), "outer_loop.lag_compensation.link_rtt"),
+    (lambda d: d.update(uplink_share=1.5), "outer_loop.lag_compensation.uplink_share"),
 ])
 def test_companion_fly_exits_2_with_one_line_for_a_wrong_key(tmp_path, mutate, key):
     path = _settings_file(tmp_path, mutate)
