@@ -258,6 +258,7 @@ def outer_loop_objects(spec: Mapping[str, Any] | None, estimator: bool = False) 
     from companion.core.force_observer import ForceObserverConfig
     from companion.core.lag_compensation import LagCompensation
     from companion.core.velocity_blend import VelocityBlendConfig
+    from companion.service.settings import lag_kwargs
 
     out = {}
     if estimator and spec.get("velocity_blend_config") is not None:
@@ -265,8 +266,7 @@ def outer_loop_objects(spec: Mapping[str, Any] | None, estimator: bool = False) 
     if spec.get("force_observer") is not None:
         out["force_observer"] = ForceObserverConfig(**spec["force_observer"])
     if spec.get("lag_compensation") is not None:
-        lc = dict(spec["lag_compensation"])
-        out["lag_compensation"] = LagCompensation(lc.pop("attitude_tau_s"), **lc)
+        out["lag_compensation"] = LagCompensation(**lag_kwargs(spec["lag_compensation"]))
     return out
 
 

@@ -354,8 +354,17 @@ def lag_compensation(data: dict, switch: str | None = None, file: str = "compani
     if lc.get("identify_delay") and not lc["delay_s"] <= lc.get("delay_max_s", 0.3):
         raise ConfigError(file, key + "delay_s", f"at most delay_max_s ({lc['delay_max_s']})",
                           lc["delay_s"])
-    lc["measured_rtt"] = lc.pop("link_rtt", "off") == "measured"
-    return LagCompensation(lc.pop("attitude_tau_s"), **lc)
+    return LagCompensation(**lag_kwargs(lc))
+
+
+def lag_kwargs(lc: dict) -> dict:
+    """:class:`~companion.core.lag_compensation.LagCompensation`'s arguments from the keys of
+    ``outer_loop.lag_compensation`` (``enabled`` left out; ``link_rtt`` measured / off as
+    ``measured_rtt``; a key a settings file from before it lacks takes the class's default)."""
+    kw = {k: v for k, v in lc.items() if k not in ("enabled", "link_rtt", "attitude_tau_s")}
+    kw["tau_s"] = lc["attitude_tau_s"]
+    kw["measured_rtt"] = lc.get("link_rtt", "off") == "measured"
+    return kw
 
 
 def describe() -> list[str]:
