@@ -421,8 +421,8 @@ def _fly_prepared(pr: Prepared, hook, say, stopper) -> dict:
                "inner_loop": cfg.inner_loop, "setpoints": cfg.setpoints,
                "loop_sync": cfg.loop_sync, "loop_drive": cfg.loop_drive,
                "lag_compensation": lag is not None, "lag_tau_s": lag.tau_s if lag else None,
-               # the delay beyond the telemetry age at the end (identified with identify_delay;
-               # the per-step horizon, age + delay, is the log's lag_horizon_s)
+               # the round trip D the last step's prediction used (delay_s + the measured link's,
+               # or identified with identify_delay; per step it is the log's lag_delay_s)
                "lag_delay_s": lag.delay_used_s if lag else None,
                "force_observer": observer, "velocity_blend": blend,
                "delay_schedule": cfg.delay_schedule,
