@@ -78,6 +78,7 @@ class StepInfo:
     observer_state: int = 0                  # OBSERVER_OFF / _ACTIVE / _FROZEN
     blend_r: tuple = (math.nan,) * 3         # the velocity blend's residual added (m/s NED), or nan
     schedule: tuple = (math.nan,) * 3        # the delay schedule's delay_s, k, k_z, or nan
+    lag_delay_s: float = math.nan            # the lag compensation's round trip D used, or nan
 
     @property
     def q_d(self) -> np.ndarray | None:
@@ -165,13 +166,14 @@ class ControlStep:
         return setp, StepInfo(q_target=setp.q)
 
     def compute(self, snap, ref: Reference, hover_norm: float, dt_s: float, age_s: float = math.nan,
-                observe: bool = False):
+                observe: bool = False, rtt_s: float = math.nan):
         """The setpoint for ``ref`` from the telemetry in ``snap`` (``p``, ``v``, ``q``, ``omega``),
         and its :class:`StepInfo`. Raises :class:`~companion.service.setpoint.UnsafeSetpoint`
         (a :class:`~companion.core.errors.NonFiniteError` for NaN/inf) for what must not be sent.
         ``age_s``: the position message's age (the lag compensation's prediction); ``observe``:
         the autopilot flies the thrust this step sends (the force observer learns and feeds only
-        then)."""
+        then); ``rtt_s``: the link's measured round trip (nan: none; the lag compensation's ``D``
+        with ``link_rtt: measured``)."""
         # the telemetry as plain floats, once (the snapshot's arrays are read once per step)
         p, v, q, w = snap.p, snap.v, snap.q, snap.omega
         ndarray = np.ndarray
@@ -252,7 +254,7 @@ class ControlStep:
                 lag.observe(sp.unit4(q), dt_s)
             # the prediction on the telemetry as it is (its measured acceleration is the
             # velocity's derivative); the blend's residual added to the predicted velocity
-            p, v = lag.predict(p, v, age_s, dt_s)
+            p, v = lag.predict(p, v, age_s, dt_s, rtt_s)
             if blend_r is not None:
                 v = (v[0] + blend_r[0], v[1] + blend_r[1], v[2] + blend_r[2])
             rp, rv, ra = ref.p, ref.v, ref.a
@@ -295,7 +297,7 @@ class ControlStep:
             sched.commanded(q_target)
             sched_v = (sched.delay_s, sched.k, sched.k_z)
         return setp, StepInfo(ref, cmd, q_target, thrust_norm, lag_v, force_v, state, blend_r,
-                              sched_v)
+                              sched_v, lag.delay_used_s if lag is not None else math.nan)
 
     def _scheduled(self, rp, rv, p, v, q, t: float, observe: bool, dt_s: float):
         """The delay schedule's step: the identification while the autopilot flies the setpoints
