@@ -470,8 +470,15 @@ def medians(runs: list[dict]) -> dict:
 
 
 def _line(r: dict) -> str:
-    e, t, q = r["estimate"], r["truth"], r["attitude_error_deg"]
-    return (f"IAE {e['iae_total_m_s']:.3f} m s (x y z {' '.join(f'{x:.3f}' for x in e['iae_m_s'])}), "
+    """One run's figures: on time first (``estimate_aligned``: the estimate against the reference
+    at the estimate's own time, what the service logs as ``ea_*``; the figure issue 9's lines are
+    read on), then held (``estimate``: against the newest message, ``age + d_down`` old: it
+    carries ``v (age + d_down)`` of the link's latency, and a vehicle that runs that far ahead of
+    the path looks better in it), then the truth."""
+    a, e, t, q = r["estimate_aligned"], r["estimate"], r["truth"], r["attitude_error_deg"]
+    return (f"on time: IAE {a['iae_total_m_s']:.3f} m s (x y z {' '.join(f'{x:.3f}' for x in a['iae_m_s'])}), "
+            f"RMS 3-D {a['rms_3d_m']:.3f} m, max {a['max_dev_m']:.3f} m | held: IAE "
+            f"{e['iae_total_m_s']:.3f} m s (x y z {' '.join(f'{x:.3f}' for x in e['iae_m_s'])}), "
             f"RMS 3-D {e['rms_3d_m']:.3f} m, max {e['max_dev_m']:.3f} m | truth: IAE "
             f"{t['iae_total_m_s']:.3f} m s, RMS 3-D {t['rms_3d_m']:.3f} m, max {t['max_dev_m']:.3f} m | "
             f"attitude error p50 {q['p50']:.2f} deg, p95 {q['p95']:.2f} deg")
@@ -550,7 +557,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(f"force observer {'on' if head['force_observer'] else 'off'}, lag compensation "
               f"{'on' if head['lag_compensation'] else 'off'}, velocity blend "
-              f"{'on' if head['velocity_blend'] else 'off'} ({head['scenario']}, {head['trajectory']}, "
+              f"{'on' if head['velocity_blend'] else 'off'}, delay schedule "
+              f"{'on' if head['delay_schedule'] else 'off'}, link round trip "
+              f"{'measured' if head.get('link_rtt_measured') else 'not measured'} ({head['scenario']}, {head['trajectory']}, "
               f"{head['rate_hz']:g} Hz, latency {head['latency_ms']:g} ms)")
     bad = [r["seed"] for r in runs if not r["flew"]]
     if bad:        # the autopilot did not fly the stream to the end: the numbers measure nothing
