@@ -108,12 +108,73 @@ def crossover_rad_s(gains: dict, tau_s: float = 0.0) -> float:
     return math.sqrt(lo * hi)
 
 
-#: the identification runs on every this many steps (over their time). 2 halves its cost but
-#: biases the identified delay up by about half its step (0.01 s): measured, `default` 3.29 ->
-#: 3.33 m s and `ardupilot` 1.97 -> 2.01 (k below 1 where it was 1), so every step it is
-IDENTIFY_EVERY = 1
+#: the identification's banks step once per block of this many control steps, each model over
+#: the block's commands exactly (its response to each step's held command, the weights of
+#: :func:`block_weights`), scored against the measurement at the block's end: a quarter of the
+#: scoring, of the estimates and of the coefficients' updates. The models' paths are those of
+#: a bank stepped every step (to the rounding), and the delays keep the step's grid; only the
+#: scoring sees a quarter of the samples (at 25 Hz, of a tilt below 2 Hz). Two shortcuts were
+#: measured and refused: the last command of a block held over it (a model half a step early)
+#: on a history of blocks (delays rounded to 0.02 s at every 2nd step) biased the delay up by
+#: 0.01 s (`default` 3.29 -> 3.33 m s); the block's mean command held over it, down by 7 ms
+#: (the fast models of the valley's far side, the error 10 % up there: the valley is shallow).
+#: The block step is written out for 4 commands.
+BLOCK = 4
 #: the shortest lag a valley model keeps (s)
 TAU_FLOOR_S = 0.02
+
+
+def block_weights(a: float) -> tuple[float, float, float, float, float]:
+    """A first-order model stepping by ``y += a (u - y)`` over the 4 steps of a block (``a =
+    1 - exp(-dt / tau)``): ``y_4 = F y_0 + w_1 u_1 + w_2 u_2 + w_3 u_3 + w_4 u_4`` (``u_i``
+    the command held over step ``i``, oldest first); returns ``(F, w_1, w_2, w_3, w_4)``."""
+    f = 1.0 - a
+    f2 = f * f
+    return f2 * f2, a * f2 * f, a * f2, a * f, a
+
+
+class BlockLagIdentifier(LagIdentifier):
+    """The lag-only fit of :class:`~companion.core.lag_compensation.LagIdentifier` (the valley's
+    ``tau_0``) stepped per block of :data:`BLOCK` commands (:meth:`update_block`)."""
+
+    def _coeffs(self, dt_s: float) -> None:
+        """Each candidate's block step and the forgetting per block (``dt_s``: a step's time)."""
+        self._dt = dt_s
+        self._weights = tuple(block_weights(-math.expm1(-dt_s / t)) for t in self.candidates)
+        self._forget = math.exp(-BLOCK * dt_s / self.window_s)
+
+    def update_block(self, hx, hy, y, dt_s: float) -> float:
+        """One block: ``hx`` / ``hy`` the commanded tilt's components per step (its last
+        :data:`BLOCK`: the block's, oldest first), ``y`` the tilt measured at its end (2
+        floats; the caller checked that all are finite), ``dt_s`` a step's time; returns the
+        estimate ``tau_s``."""
+        if dt_s != self._dt:
+            self._coeffs(dt_s)
+        mx, my = y
+        u1, u2, u3, u4 = hx[-4:]
+        v1, v2, v3, v4 = hy[-4:]
+        yx, yy, err = self._yx, self._yy, self._err
+        lam = self._forget
+        keep = 1.0 - lam
+        if yx[0] != yx[0]:                      # first block: the models start at the measurement
+            yx[:] = [mx] * len(yx)
+            yy[:] = [my] * len(yy)
+        i = 0
+        for f, w1, w2, w3, w4 in self._weights:
+            x = f * yx[i] + w1 * u1 + w2 * u2 + w3 * u3 + w4 * u4
+            z = f * yy[i] + w1 * v1 + w2 * v2 + w3 * v3 + w4 * v4
+            yx[i] = x
+            yy[i] = z
+            x -= mx
+            z -= my
+            err[i] = lam * err[i] + keep * (x * x + z * z)
+            i += 1
+        dx, dy = u4 - mx, v4 - my               # the lag-free model: the command now
+        self._e0 = lam * self._e0 + keep * (dx * dx + dy * dy)
+        self._weight = lam * self._weight + keep
+        if self._weight > 0.5:                  # half a window of data at least
+            self._estimate(BLOCK * dt_s)
+        return self.tau_s
 
 
 class ValleyIdentifier(DelayIdentifier):
@@ -122,23 +183,111 @@ class ValleyIdentifier(DelayIdentifier):
     delay) gives ``tau_0``, and a response with a delay ``D`` and a lag ``tau`` is, at the low
     frequencies the command has, the same to first order when ``tau + D = tau_0``; the bank's
     models are ``y_j' = (u(t - D_j) - y_j) / tau_j`` with ``tau_j = max(tau_0 - D_j,``
-    :data:`TAU_FLOOR_S` ``)``, ``D_j`` evenly on ``[0, delay_max_s]``, scored, interpolated and
-    approached as :class:`~companion.core.lag_compensation.DelayIdentifier` does. Where the
-    command has content near the loop's crossover (the whirl's frequency above all) the split
-    shows: a pure delay turns the phase further there than a lag of the same low-frequency
-    delay. ``update(u, y, tau_0, dt_s)``; ``tau_s``: the lag that goes with ``delay_s``."""
+    :data:`TAU_FLOOR_S` ``)``, ``D_j`` evenly on ``[0, delay_max_s]`` (rounded to the step),
+    scored, interpolated and approached as
+    :class:`~companion.core.lag_compensation.DelayIdentifier` does. Where the command has content
+    near the loop's crossover (the whirl's frequency above all) the split shows: a pure delay
+    turns the phase further there than a lag of the same low-frequency delay.
+
+    The bank steps once per block of :data:`BLOCK` steps, on the commands of each step (its
+    history ``hx``, ``hy``). :meth:`push` takes a step's command (True at a block's end),
+    :meth:`identify` is the bank's step then; ``update(u, y, tau_0, dt_s)`` both for one step.
+    ``tau_s``: the lag that goes with ``delay_s``."""
+
+    def reset(self) -> None:
+        super().reset()
+        self.hx: list = []                      # the commanded tilt per step, oldest first
+        self.hy: list = []
+        self._pushed = 0                        # steps pushed (the history is full at _keep)
+        self._in_block = 0
+        self._step_dt = None
 
     def _coefficients(self, dt_s: float, tau_s: float) -> None:
-        """Model ``j``'s step with its own lag ``max(tau_0 - D_j, TAU_FLOOR_S)``."""
-        super()._coefficients(dt_s, tau_s)
-        self._alphas = tuple(-math.expm1(-dt_s / max(tau_s - d, TAU_FLOOR_S))
-                             for d in self.candidates)
+        """Model ``j``'s block step with its own lag ``max(tau_0 - D_j, TAU_FLOOR_S)``."""
+        self._weights = tuple(block_weights(-math.expm1(-dt_s / max(tau_s - d, TAU_FLOOR_S)))
+                              for d in self.candidates)
+
+    def _steps(self, dt_s: float) -> None:
+        """The delays in steps of ``dt_s``, the forgetting per block; the history starts
+        again (its entries are steps of the old ``dt_s``)."""
+        self._step_dt = dt_s
+        lag_steps = tuple(int(round(d / dt_s)) for d in self.candidates)
+        self._keep = lag_steps[-1] + BLOCK
+        # model j's block: the history's entries [start, start + BLOCK) from its end
+        self._starts = tuple(-BLOCK - n for n in lag_steps)
+        self._forget = math.exp(-BLOCK * dt_s / self.window_s)
+        self.hx, self.hy = [], []
+        self._pushed = self._in_block = 0
+        self._key = None
+
+    def push(self, u, dt_s: float) -> bool:
+        """One step's command (2 floats; a non-finite one is left out); True at a block's end."""
+        ux, uy = u
+        s = ux + uy
+        if not s - s == 0.0:                    # nan or inf
+            return False
+        if dt_s != self._step_dt:
+            self._steps(dt_s)
+        hx, hy = self.hx, self.hy
+        if not hx:                              # before the first: as if always commanded so
+            hx.extend([ux] * (self._keep - 1))
+            hy.extend([uy] * (self._keep - 1))
+        elif len(hx) >= 2 * self._keep:
+            del hx[:-self._keep], hy[:-self._keep]
+        hx.append(ux)
+        hy.append(uy)
+        self._pushed += 1
+        self._in_block += 1
+        if self._in_block < BLOCK:
+            return False
+        self._in_block = 0
+        return True
+
+    def identify(self, y, tau_s: float) -> float:
+        """The bank's step at a block's end: ``y`` the tilt measured now (2 floats), ``tau_s``
+        the lag-only fit's ``tau_0``; returns the estimate ``delay_s``."""
+        mx, my = y
+        s = mx + my
+        if not s - s == 0.0:
+            return self.delay_s
+        dt_s = self._step_dt
+        if tau_s != self._key:
+            self._key = tau_s
+            self._coefficients(dt_s, tau_s)
+        hx, hy, end = self.hx, self.hy, len(self.hx)
+        yx, yy, err = self._yx, self._yy, self._err
+        lam = self._forget
+        keep = 1.0 - lam
+        if yx[0] != yx[0]:                      # first block: the models start at the measurement
+            yx[:] = [mx] * len(yx)
+            yy[:] = [my] * len(yy)
+        i = 0
+        for (f, w1, w2, w3, w4), b in zip(self._weights, self._starts):
+            b += end
+            u1, u2, u3, u4 = hx[b:b + 4]
+            v1, v2, v3, v4 = hy[b:b + 4]
+            x = f * yx[i] + w1 * u1 + w2 * u2 + w3 * u3 + w4 * u4
+            z = f * yy[i] + w1 * v1 + w2 * v2 + w3 * v3 + w4 * v4
+            yx[i] = x
+            yy[i] = z
+            x -= mx
+            z -= my
+            err[i] = lam * err[i] + keep * (x * x + z * z)
+            i += 1
+        dx, dy = hx[-1] - mx, hy[-1] - my       # the delay-free input: the command now
+        self._e0 = lam * self._e0 + keep * (dx * dx + dy * dy)
+        self._weight = lam * self._weight + keep
+        if self._weight > 0.5 and self._pushed >= self._keep:
+            self._estimate(BLOCK * dt_s)
+        self.tau_s = max(tau_s - self.delay_s, TAU_FLOOR_S)
+        return self.delay_s
 
     def update(self, u, y, tau_s: float, dt_s: float) -> float:
-        """One step (``tau_s``: the lag-only fit's ``tau_0``); returns the estimate ``delay_s``."""
-        d = super().update(u, y, tau_s, dt_s)
-        self.tau_s = max(tau_s - d, TAU_FLOOR_S)
-        return d
+        """One step: the command of the last step and the tilt measured now (2 floats each),
+        ``tau_s`` the lag-only fit's ``tau_0``; returns the estimate ``delay_s``."""
+        if self.push(u, dt_s):
+            self.identify(y, tau_s)
+        return self.delay_s
 
 
 class DelaySchedule:
@@ -170,7 +319,7 @@ class DelaySchedule:
             _num("delay_rate", delay_rate, 0.0, 10.0),
             _num("min_excitation_deg", min_excitation_deg, 0.0, 45.0))
         # tau_0: the lag-only fit the valley is drawn from
-        self.lag_identifier = LagIdentifier(self.attitude_tau_s, 0.05, 0.6, identify_window_s,
+        self.lag_identifier = BlockLagIdentifier(self.attitude_tau_s, 0.05, 0.6, identify_window_s,
                                             0.05, min_excitation_deg)
         self.reset()
 
@@ -179,7 +328,6 @@ class DelaySchedule:
         self.identifier.reset()
         self.lag_identifier.reset()
         self.identifier.tau_s = self.attitude_tau_s
-        self._count = 0
         self._q_cmd = None
         self.k = self.k_z = 1.0
         self._key = None
@@ -191,18 +339,22 @@ class DelaySchedule:
         return self.identifier.delay_s
 
     def observe(self, q_meas, dt_s: float) -> None:
-        """The attitude measured now (a unit 4-tuple) against the one commanded last step: the
-        delay's identification (once a command was given), on every :data:`IDENTIFY_EVERY`-th
-        step over that many steps' time."""
-        if self._q_cmd is None:
+        """The attitude measured now (4 floats, normalised here) against the one commanded last
+        step: the delay's identification (once a command was given), its banks once per block
+        of :data:`BLOCK` steps."""
+        q = self._q_cmd
+        if q is None:
             return
-        self._count += 1
-        if self._count < IDENTIFY_EVERY:
-            return
-        self._count = 0
-        u, y = body_z_xy(self._q_cmd), body_z_xy(q_meas)
-        dt = dt_s * IDENTIFY_EVERY
-        self.identifier.update(u, y, self.lag_identifier.update(u, y, dt), dt)
+        ident = self.identifier
+        if ident.push(body_z_xy(q), dt_s):
+            w, x, y, z = q_meas
+            n2 = w * w + x * x + y * y + z * z      # the body z axis of q / |q|: quadratic in q
+            if n2 > 0.0:
+                mx, my = body_z_xy(q_meas)
+                m = (mx / n2, my / n2)
+                if math.isfinite(m[0] + m[1]):
+                    tau_0 = self.lag_identifier.update_block(ident.hx, ident.hy, m, dt_s)
+                    ident.identify(m, tau_0)
 
     def update(self, dt_s: float) -> tuple[float, float]:
         """``(k, k_z)`` for this step: towards the rule's values for the delay in use and the lag

@@ -303,6 +303,6 @@ class ControlStep:
         reference moved so that the loop sees ``k^2 e`` and ``k e_dot``."""
         sched = self.schedule
         if observe and math.isfinite(t):
-            sched.observe(sp.unit4(q), dt_s)
+            sched.observe(q, dt_s)
         sched.update(dt_s)
         return sched.apply(rp, rv, p, v)
