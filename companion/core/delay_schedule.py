@@ -143,19 +143,17 @@ class BlockLagIdentifier(LagIdentifier):
         self._weights = tuple(block_weights(-math.expm1(-dt_s / t)) for t in self.candidates)
         self._forget = math.exp(-BLOCK * dt_s / self.window_s)
 
-    def update_block(self, hx, hy, y, dt_s: float) -> float:
-        """One block: ``hx`` / ``hy`` the commanded tilt's components per step (its last
-        :data:`BLOCK`: the block's, oldest first), ``y`` the tilt measured at its end (2
-        floats; the caller checked that all are finite), ``dt_s`` a step's time; returns the
-        estimate ``tau_s``."""
+    def update_block(self, h, y, dt_s: float) -> float:
+        """One block: ``h`` the commanded tilt per step (x, y interleaved, oldest first: its
+        last :data:`BLOCK` steps the block's), ``y`` the tilt measured at its end (2 floats; the
+        caller checked that all are finite), ``dt_s`` a step's time; returns the estimate
+        ``tau_s``. The errors are kept as sums (:func:`_score`)."""
         if dt_s != self._dt:
             self._coeffs(dt_s)
         mx, my = y
-        u1, u2, u3, u4 = hx[-4:]
-        v1, v2, v3, v4 = hy[-4:]
-        yx, yy, err = self._yx, self._yy, self._err
+        u1, v1, u2, v2, u3, v3, u4, v4 = h[-8:]
         lam = self._forget
-        keep = 1.0 - lam
+        yx, yy, err = self._yx, self._yy, self._err
         if yx[0] != yx[0]:                      # first block: the models start at the measurement
             yx[:] = [mx] * len(yx)
             yy[:] = [my] * len(yy)
@@ -167,14 +165,23 @@ class BlockLagIdentifier(LagIdentifier):
             yy[i] = z
             x -= mx
             z -= my
-            err[i] = lam * err[i] + keep * (x * x + z * z)
+            err[i] = lam * err[i] + x * x + z * z
             i += 1
-        dx, dy = u4 - mx, v4 - my               # the lag-free model: the command now
-        self._e0 = lam * self._e0 + keep * (dx * dx + dy * dy)
-        self._weight = lam * self._weight + keep
-        if self._weight > 0.5:                  # half a window of data at least
-            self._estimate(BLOCK * dt_s)
+        _score(self, u4 - mx, v4 - my, BLOCK * dt_s)     # the lag-free model: the command now
         return self.tau_s
+
+
+def _score(bank, dx: float, dy: float, block_dt: float, ready: bool = True) -> None:
+    """The block's end for a bank whose models' errors are in: the lag-free (or delay-free)
+    model's error ``(dx, dy)``, the forgetting's sum, and the estimate once half a window of
+    data is in (and the bank is ``ready``). The errors, the lag-free one and the weight are kept
+    as sums (``e <- lam e +
+    |d|^2``, not ``lam e + (1 - lam) |d|^2``): the estimates use their ratios only."""
+    lam = bank._forget
+    bank._e0 = lam * bank._e0 + dx * dx + dy * dy
+    bank._weight = w = lam * bank._weight + 1.0
+    if w * (1.0 - lam) > 0.5 and ready:
+        bank._estimate(block_dt)
 
 
 class ValleyIdentifier(DelayIdentifier):
@@ -190,15 +197,14 @@ class ValleyIdentifier(DelayIdentifier):
     turns the phase further there than a lag of the same low-frequency delay.
 
     The bank steps once per block of :data:`BLOCK` steps, on the commands of each step (its
-    history ``hx``, ``hy``). :meth:`push` takes a step's command (True at a block's end),
+    history ``h``). :meth:`push` takes a step's command (True at a block's end),
     :meth:`identify` is the bank's step then; ``update(u, y, tau_0, dt_s)`` both for one step.
     ``tau_s``: the lag that goes with ``delay_s``."""
 
     def reset(self) -> None:
         super().reset()
-        self.hx: list = []                      # the commanded tilt per step, oldest first
-        self.hy: list = []
-        self._pushed = 0                        # steps pushed (the history is full at _keep)
+        self.h: list = []                       # the commanded tilt per step: x, y, oldest first
+        self._blocks = 0                        # blocks pushed (the history is full at _full)
         self._in_block = 0
         self._step_dt = None
 
@@ -213,34 +219,35 @@ class ValleyIdentifier(DelayIdentifier):
         self._step_dt = dt_s
         lag_steps = tuple(int(round(d / dt_s)) for d in self.candidates)
         self._keep = lag_steps[-1] + BLOCK
-        # model j's block: the history's entries [start, start + BLOCK) from its end
-        self._starts = tuple(-BLOCK - n for n in lag_steps)
+        self._full = -(-self._keep // BLOCK)
+        # model j's block: the history's entries [start, start + 2 BLOCK) from its end
+        self._starts = tuple(-2 * (BLOCK + n) for n in lag_steps)
         self._forget = math.exp(-BLOCK * dt_s / self.window_s)
-        self.hx, self.hy = [], []
-        self._pushed = self._in_block = 0
+        self.h = []
+        self._blocks = self._in_block = 0
         self._key = None
 
-    def push(self, u, dt_s: float) -> bool:
-        """One step's command (2 floats; a non-finite one is left out); True at a block's end."""
-        ux, uy = u
-        s = ux + uy
-        if not s - s == 0.0:                    # nan or inf
+    def push(self, ux: float, uy: float, dt_s: float) -> bool:
+        """One step's command (its 2 components; a non-finite one is left out); True at a
+        block's end."""
+        d = ux + uy
+        if d - d != 0.0:                        # nan or inf
             return False
         if dt_s != self._step_dt:
             self._steps(dt_s)
-        hx, hy = self.hx, self.hy
-        if not hx:                              # before the first: as if always commanded so
-            hx.extend([ux] * (self._keep - 1))
-            hy.extend([uy] * (self._keep - 1))
-        elif len(hx) >= 2 * self._keep:
-            del hx[:-self._keep], hy[:-self._keep]
-        hx.append(ux)
-        hy.append(uy)
-        self._pushed += 1
-        self._in_block += 1
-        if self._in_block < BLOCK:
+        h = self.h
+        if not h:                               # before the first: as if always commanded so
+            h.extend([ux, uy] * (self._keep - 1))
+        h.append(ux)
+        h.append(uy)
+        n = self._in_block + 1
+        if n < BLOCK:
+            self._in_block = n
             return False
         self._in_block = 0
+        self._blocks += 1
+        if len(h) >= 4 * self._keep:
+            del h[:-2 * self._keep]
         return True
 
     def identify(self, y, tau_s: float) -> float:
@@ -250,42 +257,37 @@ class ValleyIdentifier(DelayIdentifier):
         s = mx + my
         if not s - s == 0.0:
             return self.delay_s
-        dt_s = self._step_dt
         if tau_s != self._key:
             self._key = tau_s
-            self._coefficients(dt_s, tau_s)
-        hx, hy, end = self.hx, self.hy, len(self.hx)
-        yx, yy, err = self._yx, self._yy, self._err
+            self._coefficients(self._step_dt, tau_s)
+        h = self.h
+        end = len(h)
         lam = self._forget
-        keep = 1.0 - lam
+        yx, yy, err = self._yx, self._yy, self._err
         if yx[0] != yx[0]:                      # first block: the models start at the measurement
             yx[:] = [mx] * len(yx)
             yy[:] = [my] * len(yy)
         i = 0
         for (f, w1, w2, w3, w4), b in zip(self._weights, self._starts):
             b += end
-            u1, u2, u3, u4 = hx[b:b + 4]
-            v1, v2, v3, v4 = hy[b:b + 4]
+            u1, v1, u2, v2, u3, v3, u4, v4 = h[b:b + 8]
             x = f * yx[i] + w1 * u1 + w2 * u2 + w3 * u3 + w4 * u4
             z = f * yy[i] + w1 * v1 + w2 * v2 + w3 * v3 + w4 * v4
             yx[i] = x
             yy[i] = z
             x -= mx
             z -= my
-            err[i] = lam * err[i] + keep * (x * x + z * z)
+            err[i] = lam * err[i] + x * x + z * z
             i += 1
-        dx, dy = hx[-1] - mx, hy[-1] - my       # the delay-free input: the command now
-        self._e0 = lam * self._e0 + keep * (dx * dx + dy * dy)
-        self._weight = lam * self._weight + keep
-        if self._weight > 0.5 and self._pushed >= self._keep:
-            self._estimate(BLOCK * dt_s)
+        # the delay-free model: the command now
+        _score(self, h[-2] - mx, h[-1] - my, BLOCK * self._step_dt, self._blocks >= self._full)
         self.tau_s = max(tau_s - self.delay_s, TAU_FLOOR_S)
         return self.delay_s
 
     def update(self, u, y, tau_s: float, dt_s: float) -> float:
         """One step: the command of the last step and the tilt measured now (2 floats each),
         ``tau_s`` the lag-only fit's ``tau_0``; returns the estimate ``delay_s``."""
-        if self.push(u, dt_s):
+        if self.push(u[0], u[1], dt_s):
             self.identify(y, tau_s)
         return self.delay_s
 
@@ -330,8 +332,8 @@ class DelaySchedule:
         self.identifier.tau_s = self.attitude_tau_s
         self._q_cmd = None
         self.k = self.k_z = 1.0
-        self._key = None
-        self._target = (1.0, 1.0)
+        self._d = self._tau = math.nan          # what the targets below are the rule's values for
+        self._k_target = self._kz_target = 1.0
 
     @property
     def delay_s(self) -> float:
@@ -345,43 +347,49 @@ class DelaySchedule:
         q = self._q_cmd
         if q is None:
             return
+        w, x, y, z = q                          # its body z axis (body_z_xy)
         ident = self.identifier
-        if ident.push(body_z_xy(q), dt_s):
+        if ident.push(2.0 * (x * z + w * y), 2.0 * (y * z - w * x), dt_s):
             w, x, y, z = q_meas
             n2 = w * w + x * x + y * y + z * z      # the body z axis of q / |q|: quadratic in q
             if n2 > 0.0:
                 mx, my = body_z_xy(q_meas)
                 m = (mx / n2, my / n2)
                 if math.isfinite(m[0] + m[1]):
-                    tau_0 = self.lag_identifier.update_block(ident.hx, ident.hy, m, dt_s)
+                    tau_0 = self.lag_identifier.update_block(ident.h, m, dt_s)
                     ident.identify(m, tau_0)
 
     def update(self, dt_s: float) -> tuple[float, float]:
         """``(k, k_z)`` for this step: towards the rule's values for the delay in use and the lag
         identified with it, at most ``k_rate * dt_s`` each."""
-        d = self.identifier.delay_s
-        tau_s = self.identifier.tau_s
-        key = (d, tau_s)
-        if key != self._key:                # the rule's values, once per new delay or lag
-            self._key = key
-            kz = (scale_for(self.omega_c, self.thrust_tau_s, d, self.delay_ref_s, self.k_min)
-                  if self.vertical else 1.0)
-            self._target = (scale_for(self.omega_c, tau_s, d, self.delay_ref_s, self.k_min), kz)
-        th, tz = self._target
-        k, kz = self.k, self.k_z
-        if k != th or kz != tz:
+        ident = self.identifier
+        d, tau_s = ident.delay_s, ident.tau_s
+        if d != self._d or tau_s != self._tau:  # the rule's values, once per new delay or lag
+            self._d, self._tau = d, tau_s
+            self._kz_target = (scale_for(self.omega_c, self.thrust_tau_s, d, self.delay_ref_s,
+                                         self.k_min) if self.vertical else 1.0)
+            self._k_target = scale_for(self.omega_c, tau_s, d, self.delay_ref_s, self.k_min)
+        k, th = self.k, self._k_target
+        if k != th:
             step = self.k_rate * dt_s
             self.k = k + max(-step, min(step, th - k))
+        kz, tz = self.k_z, self._kz_target
+        if kz != tz:
+            step = self.k_rate * dt_s
             self.k_z = kz + max(-step, min(step, tz - kz))
         return self.k, self.k_z
 
     def apply(self, p_ref, v_ref, p, v):
         """The reference ``(p, v)`` the loop is to see (3-tuples of floats) so that its error is
         ``k^2 e`` and its error rate ``k e_dot`` (``k_z`` on the down axis); as it is at
-        ``k = k_z = 1``."""
+        ``k = k_z = 1``, the down axis as it is at ``k_z = 1``."""
         k, kz = self.k, self.k_z
-        if k == 1.0 and kz == 1.0:
-            return p_ref, v_ref
+        if kz == 1.0:
+            if k == 1.0:
+                return p_ref, v_ref
+            k2 = k * k
+            return ((p[0] + k2 * (p_ref[0] - p[0]), p[1] + k2 * (p_ref[1] - p[1]), p_ref[2]),
+                    (v[0] + k * (v_ref[0] - v[0]), v[1] + k * (v_ref[1] - v[1]), v_ref[2]))
         k2, kz2 = k * k, kz * kz
         return ((p[0] + k2 * (p_ref[0] - p[0]), p[1] + k2 * (p_ref[1] - p[1]),
                  p[2] + kz2 * (p_ref[2] - p[2])),
