@@ -119,18 +119,21 @@ def crossover_rad_s(gains: dict, tau_s: float = 0.0) -> float:
 #: 0.01 s (`default` 3.29 -> 3.33 m s); the block's mean command held over it, down by 7 ms
 #: (the fast models of the valley's far side, the error 10 % up there: the valley is shallow).
 #: The block step is written out for 4 commands.
-BLOCK = 4
+BLOCK = 8
 #: the shortest lag a valley model keeps (s)
 TAU_FLOOR_S = 0.02
 
 
-def block_weights(a: float) -> tuple[float, float, float, float, float]:
-    """A first-order model stepping by ``y += a (u - y)`` over the 4 steps of a block (``a =
-    1 - exp(-dt / tau)``): ``y_4 = F y_0 + w_1 u_1 + w_2 u_2 + w_3 u_3 + w_4 u_4`` (``u_i``
-    the command held over step ``i``, oldest first); returns ``(F, w_1, w_2, w_3, w_4)``."""
+def block_weights(a: float) -> tuple:
+    """A first-order model stepping by ``y += a (u - y)`` over the 8 steps of a block (``a = 1 -
+    exp(-dt / tau)``): ``y_8 = F y_0 + w_1 u_1 + ... + w_8 u_8`` (``u_i`` the command held over
+    step ``i``, oldest first, ``w_i = a (1 - a)^(8 - i)``, ``F = (1 - a)^8``); returns ``(F,
+    w_1, ..., w_8)``."""
     f = 1.0 - a
     f2 = f * f
-    return f2 * f2, a * f2 * f, a * f2, a * f, a
+    f4 = f2 * f2
+    a4 = a * f4
+    return f4 * f4, a4 * f2 * f, a4 * f2, a4 * f, a4, a * f2 * f, a * f2, a * f, a
 
 
 class BlockLagIdentifier(LagIdentifier):
@@ -151,23 +154,25 @@ class BlockLagIdentifier(LagIdentifier):
         if dt_s != self._dt:
             self._coeffs(dt_s)
         mx, my = y
-        u1, v1, u2, v2, u3, v3, u4, v4 = h[-8:]
+        u1, v1, u2, v2, u3, v3, u4, v4, u5, v5, u6, v6, u7, v7, u8, v8 = h[-16:]
         lam = self._forget
         yx, yy, err = self._yx, self._yy, self._err
         if yx[0] != yx[0]:                      # first block: the models start at the measurement
             yx[:] = [mx] * len(yx)
             yy[:] = [my] * len(yy)
         i = 0
-        for f, w1, w2, w3, w4 in self._weights:
-            x = f * yx[i] + w1 * u1 + w2 * u2 + w3 * u3 + w4 * u4
-            z = f * yy[i] + w1 * v1 + w2 * v2 + w3 * v3 + w4 * v4
+        for f, w1, w2, w3, w4, w5, w6, w7, w8 in self._weights:
+            x = (f * yx[i] + w1 * u1 + w2 * u2 + w3 * u3 + w4 * u4 + w5 * u5 + w6 * u6
+                 + w7 * u7 + w8 * u8)
+            z = (f * yy[i] + w1 * v1 + w2 * v2 + w3 * v3 + w4 * v4 + w5 * v5 + w6 * v6
+                 + w7 * v7 + w8 * v8)
             yx[i] = x
             yy[i] = z
             x -= mx
             z -= my
             err[i] = lam * err[i] + x * x + z * z
             i += 1
-        _score(self, u4 - mx, v4 - my, BLOCK * dt_s)     # the lag-free model: the command now
+        _score(self, u8 - mx, v8 - my, BLOCK * dt_s)     # the lag-free model: the command now
         return self.tau_s
 
 
@@ -268,11 +273,13 @@ class ValleyIdentifier(DelayIdentifier):
             yx[:] = [mx] * len(yx)
             yy[:] = [my] * len(yy)
         i = 0
-        for (f, w1, w2, w3, w4), b in zip(self._weights, self._starts):
+        for (f, w1, w2, w3, w4, w5, w6, w7, w8), b in zip(self._weights, self._starts):
             b += end
-            u1, v1, u2, v2, u3, v3, u4, v4 = h[b:b + 8]
-            x = f * yx[i] + w1 * u1 + w2 * u2 + w3 * u3 + w4 * u4
-            z = f * yy[i] + w1 * v1 + w2 * v2 + w3 * v3 + w4 * v4
+            u1, v1, u2, v2, u3, v3, u4, v4, u5, v5, u6, v6, u7, v7, u8, v8 = h[b:b + 16]
+            x = (f * yx[i] + w1 * u1 + w2 * u2 + w3 * u3 + w4 * u4 + w5 * u5 + w6 * u6
+                 + w7 * u7 + w8 * u8)
+            z = (f * yy[i] + w1 * v1 + w2 * v2 + w3 * v3 + w4 * v4 + w5 * v5 + w6 * v6
+                 + w7 * v7 + w8 * v8)
             yx[i] = x
             yy[i] = z
             x -= mx
