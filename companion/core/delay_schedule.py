@@ -36,10 +36,12 @@ and ``k^(2+lambda)``: a little more derivative and integral than the exact scali
 0.69 and 0.56 against 0.45 at ``k = 0.75`` with the shipped orders), which adds phase lead near
 crossover.
 
-``D`` is identified on line from commanded against measured tilt by the output-error bank of
-:class:`companion.core.lag_compensation.DelayIdentifier` (the delay in front of the lag ``tau``
-in use), its own instance: the lag compensation's prediction is not moved by it. Until the bank
-has seen enough excitation ``D`` is ``delay_ref_s`` (``k = 1``).
+``D`` is identified on line from commanded against measured tilt by an output-error bank
+(:class:`ValleyIdentifier`, as :class:`companion.core.lag_compensation.DelayIdentifier`: the
+delay in front of the lag ``tau`` in use) of its own: the lag compensation's prediction is not
+moved by it. Its banks step once per block of :data:`BLOCK` control steps, each model exactly
+over the block's commands. Until the bank has seen enough excitation ``D`` is ``delay_ref_s``
+(``k = 1``).
 
 Plain floats on the per-step path; time comes in as ``dt_s``. Pure: math only.
 """
@@ -110,30 +112,33 @@ def crossover_rad_s(gains: dict, tau_s: float = 0.0) -> float:
 
 #: the identification's banks step once per block of this many control steps, each model over
 #: the block's commands exactly (its response to each step's held command, the weights of
-#: :func:`block_weights`), scored against the measurement at the block's end: a quarter of the
-#: scoring, of the estimates and of the coefficients' updates. The models' paths are those of
-#: a bank stepped every step (to the rounding), and the delays keep the step's grid; only the
-#: scoring sees a quarter of the samples (at 25 Hz, of a tilt below 2 Hz). Two shortcuts were
-#: measured and refused: the last command of a block held over it (a model half a step early)
-#: on a history of blocks (delays rounded to 0.02 s at every 2nd step) biased the delay up by
-#: 0.01 s (`default` 3.29 -> 3.33 m s); the block's mean command held over it, down by 7 ms
-#: (the fast models of the valley's far side, the error 10 % up there: the valley is shallow).
-#: The block step is written out for 4 commands.
-BLOCK = 8
+#: :func:`block_weights`), scored against the measurement at the block's end: a seventh of the
+#: scoring, of the estimates and of the coefficients' and the rule's updates. The models' paths
+#: are those of a bank stepped every step (to the rounding) and the delays keep the step's
+#: grid; the scoring sees every 7th sample (at 14 Hz at 100 Hz, of a tilt below 2 Hz). Odd, and
+#: prime: the response has a structure of period 2 (the plant's attitude loop, at 250 Hz, runs
+#: 2 and 3 times per control step in turn) that blocks of 2, 4 or 8 score at one phase only,
+#: the delay then identified 4-8 ms long (measured on recorded lockstep flights, the mean
+#: delay on `default` 0.114 s every step, 0.118 at 4, 0.122 at 8, 0.113 at 3 and 7). Measured and
+#: refused too: the last command of a block held over it (a model half a step early) on a
+#: history of blocks (delays rounded to 0.02 s at every 2nd step), 0.01 s long; the block's mean
+#: command held over it, 7 ms short (the fast models of the valley's far side err 10 % more:
+#: the valley is shallow). The block step is written out for 7 commands.
+BLOCK = 7
 #: the shortest lag a valley model keeps (s)
 TAU_FLOOR_S = 0.02
 
 
 def block_weights(a: float) -> tuple:
-    """A first-order model stepping by ``y += a (u - y)`` over the 8 steps of a block (``a = 1 -
-    exp(-dt / tau)``): ``y_8 = F y_0 + w_1 u_1 + ... + w_8 u_8`` (``u_i`` the command held over
-    step ``i``, oldest first, ``w_i = a (1 - a)^(8 - i)``, ``F = (1 - a)^8``); returns ``(F,
-    w_1, ..., w_8)``."""
+    """A first-order model stepping by ``y += a (u - y)`` over the 7 steps of a block (``a = 1 -
+    exp(-dt / tau)``): ``y_7 = F y_0 + w_1 u_1 + ... + w_7 u_7`` (``u_i`` the command held over
+    step ``i``, oldest first, ``w_i = a (1 - a)^(7 - i)``, ``F = (1 - a)^7``); returns ``(F,
+    w_1, ..., w_7)``."""
     f = 1.0 - a
     f2 = f * f
-    f4 = f2 * f2
-    a4 = a * f4
-    return f4 * f4, a4 * f2 * f, a4 * f2, a4 * f, a4, a * f2 * f, a * f2, a * f, a
+    f3 = f2 * f
+    a3 = a * f3
+    return f3 * f3 * f, a3 * f3, a3 * f2, a3 * f, a3, a * f2, a * f, a
 
 
 class BlockLagIdentifier(LagIdentifier):
@@ -154,25 +159,23 @@ class BlockLagIdentifier(LagIdentifier):
         if dt_s != self._dt:
             self._coeffs(dt_s)
         mx, my = y
-        u1, v1, u2, v2, u3, v3, u4, v4, u5, v5, u6, v6, u7, v7, u8, v8 = h[-16:]
+        u1, v1, u2, v2, u3, v3, u4, v4, u5, v5, u6, v6, u7, v7 = h[-14:]
         lam = self._forget
         yx, yy, err = self._yx, self._yy, self._err
         if yx[0] != yx[0]:                      # first block: the models start at the measurement
             yx[:] = [mx] * len(yx)
             yy[:] = [my] * len(yy)
         i = 0
-        for f, w1, w2, w3, w4, w5, w6, w7, w8 in self._weights:
-            x = (f * yx[i] + w1 * u1 + w2 * u2 + w3 * u3 + w4 * u4 + w5 * u5 + w6 * u6
-                 + w7 * u7 + w8 * u8)
-            z = (f * yy[i] + w1 * v1 + w2 * v2 + w3 * v3 + w4 * v4 + w5 * v5 + w6 * v6
-                 + w7 * v7 + w8 * v8)
+        for f, w1, w2, w3, w4, w5, w6, w7 in self._weights:
+            x = f * yx[i] + w1 * u1 + w2 * u2 + w3 * u3 + w4 * u4 + w5 * u5 + w6 * u6 + w7 * u7
+            z = f * yy[i] + w1 * v1 + w2 * v2 + w3 * v3 + w4 * v4 + w5 * v5 + w6 * v6 + w7 * v7
             yx[i] = x
             yy[i] = z
             x -= mx
             z -= my
             err[i] = lam * err[i] + x * x + z * z
             i += 1
-        _score(self, u8 - mx, v8 - my, BLOCK * dt_s)     # the lag-free model: the command now
+        _score(self, u7 - mx, v7 - my, BLOCK * dt_s)     # the lag-free model: the command now
         return self.tau_s
 
 
@@ -273,13 +276,11 @@ class ValleyIdentifier(DelayIdentifier):
             yx[:] = [mx] * len(yx)
             yy[:] = [my] * len(yy)
         i = 0
-        for (f, w1, w2, w3, w4, w5, w6, w7, w8), b in zip(self._weights, self._starts):
+        for (f, w1, w2, w3, w4, w5, w6, w7), b in zip(self._weights, self._starts):
             b += end
-            u1, v1, u2, v2, u3, v3, u4, v4, u5, v5, u6, v6, u7, v7, u8, v8 = h[b:b + 16]
-            x = (f * yx[i] + w1 * u1 + w2 * u2 + w3 * u3 + w4 * u4 + w5 * u5 + w6 * u6
-                 + w7 * u7 + w8 * u8)
-            z = (f * yy[i] + w1 * v1 + w2 * v2 + w3 * v3 + w4 * v4 + w5 * v5 + w6 * v6
-                 + w7 * v7 + w8 * v8)
+            u1, v1, u2, v2, u3, v3, u4, v4, u5, v5, u6, v6, u7, v7 = h[b:b + 14]
+            x = f * yx[i] + w1 * u1 + w2 * u2 + w3 * u3 + w4 * u4 + w5 * u5 + w6 * u6 + w7 * u7
+            z = f * yy[i] + w1 * v1 + w2 * v2 + w3 * v3 + w4 * v4 + w5 * v5 + w6 * v6 + w7 * v7
             yx[i] = x
             yy[i] = z
             x -= mx
