@@ -294,7 +294,8 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
     fixture of tests/unit/test_flight_step_reference.py predates it, and over this open-loop
     replay, where the recorded attitude does not answer the commands, its bank finds a delay that
     is not there and moves ``k``; its cost per step is the same either way, so the bench times
-    it); ``"off"``: none of them (the step the 1e-12 fixture holds)."""
+    it: its banks step on one step in ``delay_schedule.BLOCK``); ``"off"``: none of them (the
+    step the 1e-12 fixture holds)."""
     import queue
     import argparse
 

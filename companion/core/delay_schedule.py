@@ -149,6 +149,7 @@ class BlockLagIdentifier(LagIdentifier):
         """Each candidate's block step and the forgetting per block (``dt_s``: a step's time)."""
         self._dt = dt_s
         self._weights = tuple(block_weights(-math.expm1(-dt_s / t)) for t in self.candidates)
+        self._starts = (-2 * BLOCK,) * len(self.candidates)   # each model: the last block
         self._forget = math.exp(-BLOCK * dt_s / self.window_s)
 
     def update_block(self, h, y, dt_s: float) -> float:
@@ -159,32 +160,43 @@ class BlockLagIdentifier(LagIdentifier):
         if dt_s != self._dt:
             self._coeffs(dt_s)
         mx, my = y
-        u1, v1, u2, v2, u3, v3, u4, v4, u5, v5, u6, v6, u7, v7 = h[-14:]
-        lam = self._forget
-        yx, yy, err = self._yx, self._yy, self._err
-        if yx[0] != yx[0]:                      # first block: the models start at the measurement
-            yx[:] = [mx] * len(yx)
-            yy[:] = [my] * len(yy)
-        i = 0
-        for f, w1, w2, w3, w4, w5, w6, w7 in self._weights:
-            x = f * yx[i] + w1 * u1 + w2 * u2 + w3 * u3 + w4 * u4 + w5 * u5 + w6 * u6 + w7 * u7
-            z = f * yy[i] + w1 * v1 + w2 * v2 + w3 * v3 + w4 * v4 + w5 * v5 + w6 * v6 + w7 * v7
-            yx[i] = x
-            yy[i] = z
-            x -= mx
-            z -= my
-            err[i] = lam * err[i] + x * x + z * z
-            i += 1
-        _score(self, u7 - mx, v7 - my, BLOCK * dt_s)     # the lag-free model: the command now
+        _step_models(self, h, self._starts, mx, my)
+        _score(self, h[-2] - mx, h[-1] - my, BLOCK * dt_s)   # the lag-free model: the command now
         return self.tau_s
+
+
+def _step_models(bank, h, starts, mx: float, my: float) -> None:
+    """A bank's models over a block (``bank._weights``: each model's :func:`block_weights`;
+    model ``j``'s commands over the block: ``h[len(h) + starts[j]:][:2 BLOCK]``, x and y
+    interleaved, oldest first), their errors against the tilt ``(mx, my)`` measured at its end
+    into ``bank._err`` (sums, as :func:`_score` keeps them). At the first block the models start
+    at the measurement."""
+    yx, yy, err = bank._yx, bank._yy, bank._err
+    lam = bank._forget
+    if yx[0] != yx[0]:
+        yx[:] = [mx] * len(yx)
+        yy[:] = [my] * len(yy)
+    end = len(h)
+    i = 0
+    for (f, w1, w2, w3, w4, w5, w6, w7), b in zip(bank._weights, starts):
+        b += end
+        u1, v1, u2, v2, u3, v3, u4, v4, u5, v5, u6, v6, u7, v7 = h[b:b + 14]
+        x = f * yx[i] + w1 * u1 + w2 * u2 + w3 * u3 + w4 * u4 + w5 * u5 + w6 * u6 + w7 * u7
+        z = f * yy[i] + w1 * v1 + w2 * v2 + w3 * v3 + w4 * v4 + w5 * v5 + w6 * v6 + w7 * v7
+        yx[i] = x
+        yy[i] = z
+        x -= mx
+        z -= my
+        err[i] = lam * err[i] + x * x + z * z
+        i += 1
 
 
 def _score(bank, dx: float, dy: float, block_dt: float, ready: bool = True) -> None:
     """The block's end for a bank whose models' errors are in: the lag-free (or delay-free)
     model's error ``(dx, dy)``, the forgetting's sum, and the estimate once half a window of
     data is in (and the bank is ``ready``). The errors, the lag-free one and the weight are kept
-    as sums (``e <- lam e +
-    |d|^2``, not ``lam e + (1 - lam) |d|^2``): the estimates use their ratios only."""
+    as sums (``e <- lam e + |d|^2``, not ``lam e + (1 - lam) |d|^2``): the estimates use their
+    ratios only."""
     lam = bank._forget
     bank._e0 = lam * bank._e0 + dx * dx + dy * dy
     bank._weight = w = lam * bank._weight + 1.0
@@ -269,24 +281,7 @@ class ValleyIdentifier(DelayIdentifier):
             self._key = tau_s
             self._coefficients(self._step_dt, tau_s)
         h = self.h
-        end = len(h)
-        lam = self._forget
-        yx, yy, err = self._yx, self._yy, self._err
-        if yx[0] != yx[0]:                      # first block: the models start at the measurement
-            yx[:] = [mx] * len(yx)
-            yy[:] = [my] * len(yy)
-        i = 0
-        for (f, w1, w2, w3, w4, w5, w6, w7), b in zip(self._weights, self._starts):
-            b += end
-            u1, v1, u2, v2, u3, v3, u4, v4, u5, v5, u6, v6, u7, v7 = h[b:b + 14]
-            x = f * yx[i] + w1 * u1 + w2 * u2 + w3 * u3 + w4 * u4 + w5 * u5 + w6 * u6 + w7 * u7
-            z = f * yy[i] + w1 * v1 + w2 * v2 + w3 * v3 + w4 * v4 + w5 * v5 + w6 * v6 + w7 * v7
-            yx[i] = x
-            yy[i] = z
-            x -= mx
-            z -= my
-            err[i] = lam * err[i] + x * x + z * z
-            i += 1
+        _step_models(self, h, self._starts, mx, my)
         # the delay-free model: the command now
         _score(self, h[-2] - mx, h[-1] - my, BLOCK * self._step_dt, self._blocks >= self._full)
         self.tau_s = max(tau_s - self.delay_s, TAU_FLOOR_S)
