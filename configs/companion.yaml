@@ -70,7 +70,7 @@ outer_loop:                 # options of the outer loop beyond the paper's law (
     identify_delay: false   # identify delay_s on line (the round trip the age does not show)
     delay_max_s: 0.3        # its upper bound
     delay_rate: 0.05        # its fastest change, s per s
-    link_rtt: measured      # measured: the link's round trip (TIMESYNC at 1 Hz) added to delay_s; off: delay_s alone
+    link_rtt: measured      # measured: the link's round trip (TIMESYNC at 2 Hz) added to delay_s; off: delay_s alone
     uplink_share: 0.5       # the uplink's share of the round trip (0.5: a symmetric link, an assumption): the
                             # state is predicted by age + round trip, the reference by this share of it
   velocity_blend:           # the error rate made of the tracked position's own rate (companion/core/velocity_blend.py)
