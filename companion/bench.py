@@ -302,7 +302,6 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
     import numpy as np
 
     from companion import scenario as sc
-    from companion.core.delay_schedule import DelaySchedule
     from companion.service import cli_fly
     from companion.service import recorder as rec
     from companion.service.machine import HOVER_FUSED, State
@@ -330,16 +329,10 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
     if outer_loop not in ("shipped", "off"):
         raise ValueError(f"outer_loop: 'shipped' or 'off', not {outer_loop!r}")
     shipped = outer_loop == "shipped"
-    lag = cfg.lag_compensation if shipped else None
-    observer = cfg.force_observer if shipped else None
-    blend = cfg.velocity_blend if shipped else None
-    schedule = cfg.delay_schedule if shipped and delay_schedule else None
     g = setup.vehicle.g
-    control = ControlStep(pr.loop_ctl, setup.vehicle.mass_kg, g, cfg.limits,
-                          setpoints=cfg.setpoints, inner_loop=cfg.inner_loop, attitude_loop=pr.att_loop,
-                          lag=lag, force_observer=observer.build(g) if observer else None,
-                          velocity_blend=blend.build() if blend else None,
-                          delay_schedule=DelaySchedule(**schedule) if schedule else None)
+    control = ControlStep.from_settings(cfg, pr.loop_ctl, setup.vehicle.mass_kg, g, pr.att_loop,
+                                        outer_loop=shipped, delay_schedule=delay_schedule)
+    lag, observer, blend = control.lag, control.observer, control.blend
     refs = FlightReference(setup.trajectory, cfg.step_s, min(flight_s, setup.trajectory.duration_s),
                            cfg.origin)
     refs.with_jerk = lag is not None
@@ -424,7 +417,7 @@ def flight_step_callable(controller: str, inner_loop: str = "autopilot", flight_
             "replayed_steps": len(snaps), "log_row": log_row,
             "outer_loop": {"force_observer": observer is not None, "lag_compensation": lag is not None,
                            "velocity_blend": blend is not None},
-            "delay_schedule": schedule is not None}
+            "delay_schedule": control.schedule is not None}
     return step, info
 
 

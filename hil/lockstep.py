@@ -159,14 +159,6 @@ def _attitude_error_deg(q_cmd: np.ndarray, q_meas: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip((a * b).sum(1), -1.0, 1.0)))
 
 
-def _schedule(settings):
-    """A :class:`~companion.core.delay_schedule.DelaySchedule` from its settings, or None."""
-    if settings is None:
-        return None
-    from companion.core.delay_schedule import DelaySchedule
-    return DelaySchedule(**settings)
-
-
 def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: float | None,
         latency_s: float, settle_s: float = 0.0, clock_ratio: float = 1.0,
         log_csv: str | None = None, truth_csv: str | None = None) -> dict:
@@ -186,13 +178,7 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
 
     cfg, veh, traj = pr.cfg, pr.setup.vehicle, pr.setup.trajectory
     lag = cfg.lag_compensation
-    observer = cfg.force_observer
-    blend = cfg.velocity_blend
-    control = ControlStep(pr.loop_ctl, veh.mass_kg, veh.g, cfg.limits, inner_loop=cfg.inner_loop,
-                          attitude_loop=pr.att_loop, lag=lag,
-                          force_observer=observer.build(veh.g) if observer else None,
-                          velocity_blend=blend.build() if blend else None,
-                          delay_schedule=_schedule(cfg.delay_schedule))
+    control = ControlStep.from_settings(cfg, pr.loop_ctl, veh.mass_kg, veh.g, pr.att_loop)
     control.reset()
     plant = Plant(scenario, seed=seed, truth_csv=truth_csv)
     try:
@@ -410,8 +396,8 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
             "trajectory": pr.setup.trajectory_name, "controller": pr.setup.controller_name,
             "rate_hz": round(1.0 / dt_c, 6), "duration_s": round(float(ts[-1]), 6),
             "latency_ms": round(latency_s * 1e3, 6), "settle_s": round(n_settle * dt_c, 6),
-            "force_observer": observer is not None, "lag_compensation": lag is not None,
-            "velocity_blend": blend is not None, "delay_schedule": cfg.delay_schedule is not None,
+            "force_observer": control.observer is not None, "lag_compensation": lag is not None,
+            "velocity_blend": control.blend is not None, "delay_schedule": cfg.delay_schedule is not None,
             "delay_schedule_end": ([round(x, 4) for x in (control.schedule.delay_s, control.schedule.identifier.tau_s,
                                                            control.schedule.k, control.schedule.k_z)]
                                    if control.schedule is not None else None),

@@ -32,7 +32,6 @@ import signal
 import traceback
 from typing import Callable
 
-from companion.core.delay_schedule import DelaySchedule
 from companion.core.link_delay import RoundTrip
 from companion.core.errors import NonFiniteError
 from companion.core import quaternion as quat
@@ -87,15 +86,7 @@ class FlightService(Sequencer, FailsafeActions, ControlLoop):
         self.say = say or (lambda text: None)
         self.term_names = term_names
         lag = settings.lag_compensation
-        observer = settings.force_observer
-        blend = settings.velocity_blend
-        schedule = settings.delay_schedule
-        self.control = ControlStep(position_loop, mass_kg, g, settings.limits,
-                                   setpoints=settings.setpoints, inner_loop=settings.inner_loop,
-                                   attitude_loop=attitude_loop, lag=lag,
-                                   force_observer=observer.build(g) if observer else None,
-                                   velocity_blend=blend.build() if blend else None,
-                                   delay_schedule=DelaySchedule(**schedule) if schedule else None)
+        self.control = ControlStep.from_settings(settings, position_loop, mass_kg, g, attitude_loop)
         self.telemetry = Telemetry(settings.hover_filter_tau_s)
         self.refs = FlightReference(trajectory, settings.step_s, settings.duration_s, settings.origin)
         self.refs.with_jerk = lag is not None
@@ -103,8 +94,8 @@ class FlightService(Sequencer, FailsafeActions, ControlLoop):
         self.owner = Ownership(getattr(link, "autopilot", "px4"))
         self.marker = AttemptMarker(settings.attempt_marker)
         self.recorder = rec.Recorder(log, term_names, self.say, lag=lag is not None,
-                                     force_observer=observer is not None,
-                                     schedule=schedule is not None,
+                                     force_observer=self.control.observer is not None,
+                                     schedule=self.control.schedule is not None,
                                      uplink_share=lag.uplink_share if lag is not None else 0.5)
         # the link's round trip (TIMESYNC, measured by the link when it can: start_timesync)
         self.link_rtt = RoundTrip()

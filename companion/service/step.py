@@ -135,6 +135,25 @@ class ControlStep:
         self._blend_count = -1                  # the telemetry sample the blend last saw
         self.schedule = delay_schedule          # companion.core.delay_schedule.DelaySchedule or None
 
+    @classmethod
+    def from_settings(cls, settings, position_loop, mass_kg: float, g: float, attitude_loop=None, *,
+                      outer_loop: bool = True, delay_schedule: bool = True) -> "ControlStep":
+        """The step as ``settings`` (:class:`companion.service.settings.FlightSettings`) fly it:
+        the service, ``bench.flight_step_callable`` and ``hil.lockstep`` build it here, so that an
+        outer-loop option is wired once. ``outer_loop=False``: none of the options (the bench's
+        ``outer_loop="off"``); ``delay_schedule=False``: the options without the schedule (the
+        fixtures that predate it)."""
+        from companion.core.delay_schedule import DelaySchedule
+        lag = settings.lag_compensation if outer_loop else None
+        observer = settings.force_observer if outer_loop else None
+        blend = settings.velocity_blend if outer_loop else None
+        schedule = settings.delay_schedule if outer_loop and delay_schedule else None
+        return cls(position_loop, mass_kg, g, settings.limits, setpoints=settings.setpoints,
+                   inner_loop=settings.inner_loop, attitude_loop=attitude_loop, lag=lag,
+                   force_observer=observer.build(g) if observer else None,
+                   velocity_blend=blend.build() if blend else None,
+                   delay_schedule=DelaySchedule(**schedule) if schedule else None)
+
     def reset(self) -> None:
         """Fresh controller memories (the stream starts)."""
         self.position_loop.reset()
