@@ -316,7 +316,9 @@ class Plant:
             self.telemetry.due(self.t_s)
             if self._timesync_every_s and self.t_s - self._timesync_sent_s > self._timesync_every_s:
                 # ArduPilot broadcasts a TIMESYNC request of its own every 10 s (GCS_MAVLINK::
-                # update_receive: ts1 micros64() * 1000 + its system id); PX4 sends none
+                # update_receive: ts1 micros64() * 1000 + its system id); PX4 streams requests
+                # of its own too (10 Hz on an onboard link), not imitated: the companion ignores
+                # every request, as it does this one
                 self._timesync_sent_s = self.t_s
                 self.send(self.mav.timesync_encode(0, int(self.t_s * 1e6) * 1000 + self.system_id))
         if self.truth is not None and self.steps % self._truth_div == 0:

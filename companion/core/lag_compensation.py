@@ -63,7 +63,9 @@ and gives the outer loop three corrections, each switchable:
    reference's ``d_up``; the measured tilt, received now, is the response to the commands of
    ``D`` ago. ``D = delay_s + r`` with ``r`` the link's round trip measured per step (``rtt_s``
    of :meth:`LagCompensation.predict` with ``measured_rtt``, e.g. MAVLink TIMESYNC's,
-   :mod:`companion.core.link_delay`; nan: none, 0; at most ``MAX_RTT_S``) and ``delay_s`` what the link's does not show (the
+   :mod:`companion.core.link_delay`; at most ``MAX_RTT_S``; the value in use approaches it at
+   most ``RTT_RATE`` s per s and holds while there is none, so that ``D`` never jumps) and
+   ``delay_s`` what the link's does not show (the
    autopilot's own latency). Which share of ``D`` is the uplink's no round trip tells:
    ``uplink_share`` (``d_up = uplink_share D``, ``d_down = D - d_up``; 0.5 by default, an
    assumption: a symmetric link). With
@@ -98,6 +100,10 @@ N_CANDIDATES = 9
 MAX_AGE_S = 0.5
 #: the measured round trip beyond which the prediction reaches no further (s)
 MAX_RTT_S = 0.5
+#: the fastest the measured round trip in use moves (s per s): a new estimate, a link that got
+#: slower or faster, is approached over time, never jumped to (a jump of D moves the predicted
+#: state by v d_down in one step: 0.45 m at 3 m/s for a 0.3 s round trip)
+RTT_RATE = 0.1
 
 
 def _num(name: str, v, lo: float, hi: float, lo_open: bool = False) -> float:
@@ -372,6 +378,10 @@ class LagCompensation:
         self.horizon_s = 0.0              # horizontal axes' horizon (the vertical: horizon_z_s)
         self.horizon_z_s = 0.0
         self.horizon_ref_s = self.horizon_ref_z_s = 0.0   # the reference's (less the age)
+        if not hasattr(self, "rtt_used_s"):
+            # the measured round trip in use: the link's, so kept across a reset (a new stream
+            # on the same link); it starts at 0 and moves at most RTT_RATE s per s
+            self.rtt_used_s = 0.0
         self.delay_used_s = self.round_trip()    # D of the last predict (s)
         self.downlink_s = (1.0 - self.uplink_share) * self.delay_used_s   # its d_down (s)
         self.lead_f = (0.0, 0.0, 0.0)
@@ -390,15 +400,24 @@ class LagCompensation:
         (``identify_delay``) or ``delay_s``."""
         return self.delay_identifier.delay_s if self.identify_delay else self.delay_s
 
-    def round_trip(self, rtt_s: float = math.nan) -> float:
+    def round_trip(self, rtt_s: float = math.nan, dt_s: float = 0.0) -> float:
         """``D`` (module docstring, 4): identified (``identify_delay``), else ``delay_s`` plus, with
-        ``measured_rtt``, the measured link round trip ``rtt_s`` (nan or negative: none; at most
-        ``MAX_RTT_S``)."""
+        ``measured_rtt``, the measured link round trip in use, ``rtt_used_s``: it moves towards
+        ``rtt_s`` (at most ``MAX_RTT_S``) by at most ``RTT_RATE * dt_s``, and holds where it is
+        when there is none (``rtt_s`` nan or not positive: no answer yet, or answers stopped; a
+        link whose answers stop has not got faster). ``dt_s`` 0: read it, no move."""
         if self.identify_delay:
             return self.delay_identifier.delay_s
-        if self.measured_rtt and rtt_s > 0.0:       # nan compares False
-            return self.delay_s + (rtt_s if rtt_s < MAX_RTT_S else MAX_RTT_S)
-        return self.delay_s
+        if not self.measured_rtt:
+            return self.delay_s
+        used = self.rtt_used_s
+        if rtt_s > 0.0 and dt_s > 0.0:              # nan compares False
+            target = rtt_s if rtt_s < MAX_RTT_S else MAX_RTT_S
+            step = RTT_RATE * dt_s
+            d = target - used
+            used += step if d > step else (-step if d < -step else d)
+            self.rtt_used_s = used
+        return self.delay_s + used
 
     def observe(self, q_meas, dt_s: float) -> None:
         """The attitude measured now (a unit 4-tuple) against the one commanded last step:
@@ -429,7 +448,7 @@ class LagCompensation:
         if vlp is None:
             vlp = (v0, v1, v2)
         m0, m1, m2 = self._am
-        delay = self.round_trip(rtt_s)              # D, and its shares
+        delay = self.round_trip(rtt_s, dt_s)        # D, and its shares
         up = self.uplink_share * delay
         self.delay_used_s, self.downlink_s = delay, delay - up
         roll = 0
@@ -576,4 +595,5 @@ class LagCompensation:
     def _hist_n(self, dt_s: float) -> int:
         """The commands a prediction can reach back to: the oldest telemetry and the longest
         delay."""
-        return int((MAX_AGE_S + max(self.delay_max_s, self.delay_s)) / dt_s) + 2
+        longest = max(self.delay_max_s, self.delay_s + (MAX_RTT_S if self.measured_rtt else 0.0))
+        return int((MAX_AGE_S + longest) / dt_s) + 2

@@ -58,7 +58,7 @@ LAG_COMPENSATION: dict = {
     "delay_rate": Field(float, min=0.0, max=1.0, default=0.05,
                         doc="fastest change of the identified delay, s per s"),
     "link_rtt": Field(str, choices=("measured", "off"), default="off",
-                      doc="measured: the link's round trip (MAVLink TIMESYNC, 1 Hz) added to "
+                      doc="measured: the link's round trip (MAVLink TIMESYNC, 2 Hz) added to "
                           "delay_s each step; off: delay_s alone (identify_delay: the identified)"),
     "uplink_share": Field(float, min=0.0, max=1.0, default=0.5,
                           doc="the uplink's share of the round trip (the setpoint takes effect "

@@ -449,16 +449,57 @@ def test_on_a_link_the_state_and_the_reference_meet_when_the_setpoint_takes_effe
     assert ra == pytest.approx(((d_up + tau) * 0.4, 0.0, -(d_up + 0.05) * 0.2), abs=1e-12)
 
 
+def _settle(lc, rtt, n=400, dt=0.01):
+    for _ in range(n):
+        lc.predict((0.0,) * 3, (1.0, 0.0, 0.0), 0.0, dt, rtt)
+
+
 def test_the_measured_round_trip_is_split_evenly_by_default_and_bounded():
+    # (since 2026-12-18 the round trip in use approaches the measured one at RTT_RATE s per s
+    # and holds when there is none; this test asserted the jump to it, and to delay_s on nan)
     lc = LagCompensation(0.2, horizon_tau=0.0, delay_s=0.01, measured_rtt=True)
-    lc.predict((0.0,) * 3, (1.0, 0.0, 0.0), 0.0, 0.01, 0.1)
+    _settle(lc, 0.1)
     assert lc.delay_used_s == pytest.approx(0.11) and lc.downlink_s == pytest.approx(0.055)
     assert lc.horizon_s == pytest.approx(0.11) and lc.horizon_ref_s == pytest.approx(0.055)
-    for nothing in (math.nan, -1.0, 0.0):          # no round trip measured: delay_s alone
+    for nothing in (math.nan, -1.0, 0.0):          # no round trip measured: the last one held
         lc.predict((0.0,) * 3, (1.0, 0.0, 0.0), 0.0, 0.01, nothing)
-        assert lc.delay_used_s == pytest.approx(0.01)
-    lc.predict((0.0,) * 3, (1.0, 0.0, 0.0), 0.0, 0.01, 7.0)   # a stalled answer: bounded
+        assert lc.delay_used_s == pytest.approx(0.11)
+    _settle(lc, 7.0)                                 # a stalled answer: bounded
     assert lc.delay_used_s == pytest.approx(0.01 + MAX_RTT_S)
+    fresh = LagCompensation(0.2, horizon_tau=0.0, delay_s=0.01, measured_rtt=True)
+    fresh.predict((0.0,) * 3, (1.0, 0.0, 0.0), 0.0, 0.01, math.nan)   # none yet: delay_s alone
+    assert fresh.delay_used_s == pytest.approx(0.01)
+
+
+@pytest.mark.parametrize("then", [math.nan, 0.5, 0.0001])
+def test_the_round_trip_in_use_never_jumps_so_neither_does_the_predicted_state(then):
+    # GIVEN a vehicle at 3 m/s on a link measured at 0.3 s round trip, settled
+    from companion.core.lag_compensation import RTT_RATE
+    dt, v = 0.01, (3.0, 0.0, 0.0)
+    lc = LagCompensation(0.25, horizon_tau=0.0, measured_rtt=True)
+    for _ in range(400):
+        lc.predict((0.0,) * 3, v, 0.02, dt, 0.3)
+    assert lc.delay_used_s == pytest.approx(0.3)
+    p0 = lc.predict((0.0,) * 3, v, 0.02, dt, 0.3)[0][0]
+    # WHEN the estimate goes away (answers stopped) or moves at once to another value
+    p1 = lc.predict((0.0,) * 3, v, 0.02, dt, then)[0][0]
+    # THEN the round trip in use moves by at most RTT_RATE dt, and the predicted state by v that
+    # (it moved by v d_down, 0.45 m, in one step before): where there is none it holds
+    assert abs(lc.delay_used_s - 0.3) <= RTT_RATE * dt + 1e-12
+    assert abs(p1 - p0) <= v[0] * RTT_RATE * dt + 1e-9
+    if math.isnan(then):
+        assert lc.delay_used_s == pytest.approx(0.3)
+
+
+def test_with_delay_predict_the_history_reaches_the_longest_measured_round_trip():
+    from companion.core.lag_compensation import MAX_AGE_S
+    dt = 0.01
+    lc = LagCompensation(0.25, delay_predict=True, measured_rtt=True)
+    for _ in range(int((MAX_AGE_S + MAX_RTT_S) / dt) + 50):
+        lc.commanded((1.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), dt)
+    assert len(lc._hist) * dt >= MAX_AGE_S + MAX_RTT_S
+
+
     off = LagCompensation(0.2, horizon_tau=0.0, delay_s=0.01)    # not measured: unused
     off.predict((0.0,) * 3, (1.0, 0.0, 0.0), 0.0, 0.01, 0.1)
     assert off.delay_used_s == pytest.approx(0.01)
