@@ -169,7 +169,7 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
     from pymavlink.dialects.v20 import common as mavlink
 
     from companion.core import metrics, quaternion as quat
-    from companion.core.link_delay import REQUEST_HZ, RoundTrip
+    from companion.core.link_delay import REQUEST_HZ, RoundTrip, estimate_behind_s
     from companion.service.hover_thrust import FirstOrderLowPass, HoverThrustEstimator
     from companion.service.step import ControlStep, Reference
     from companion.service.telemetry import Telemetry
@@ -357,7 +357,7 @@ def fly(pr, scenario: dict, scenario_name: str, seed: int | None, duration_s: fl
             rows_hover.append(hover.h)
             rows_rtt.append(rtt)
             # the estimate's own time: its arrival less the downlink's share of the round trip
-            rows_back.append((age if age > 0.0 else 0.0) + (1.0 - share) * (rtt if rtt > 0.0 else 0.0))
+            rows_back.append(estimate_behind_s(age, rtt, share))
         cpu = time.process_time() - cpu0
         mode = (None if last_hb is None else
                 {"armed": bool(last_hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),

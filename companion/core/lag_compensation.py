@@ -346,6 +346,9 @@ class LagCompensation:
         self.delay_s = _num("delay_s", delay_s, 0.0, 1.0)
         self.uplink_share = _num("uplink_share", uplink_share, 0.0, 1.0)
         self.measured_rtt = bool(measured_rtt)
+        # the measured round trip in use: the link's, so kept across a reset (a new stream on
+        # the same link); it starts at 0 and moves at most RTT_RATE s per s (round_trip)
+        self.rtt_used_s = 0.0
         self.horizon_tau = _num("horizon_tau", horizon_tau, 0.0, 3.0)
         self.accel_blend_s = _num("accel_blend_s", accel_blend_s, 0.0, 60.0, lo_open=True)
         self.rate_filter_s = _num("rate_filter_s", rate_filter_s, 0.0, 1.0)
@@ -378,10 +381,6 @@ class LagCompensation:
         self.horizon_s = 0.0              # horizontal axes' horizon (the vertical: horizon_z_s)
         self.horizon_z_s = 0.0
         self.horizon_ref_s = self.horizon_ref_z_s = 0.0   # the reference's (less the age)
-        if not hasattr(self, "rtt_used_s"):
-            # the measured round trip in use: the link's, so kept across a reset (a new stream
-            # on the same link); it starts at 0 and moves at most RTT_RATE s per s
-            self.rtt_used_s = 0.0
         self.delay_used_s = self.round_trip()    # D of the last predict (s)
         self.downlink_s = (1.0 - self.uplink_share) * self.delay_used_s   # its d_down (s)
         self.lead_f = (0.0, 0.0, 0.0)

@@ -37,6 +37,16 @@ def _num(name: str, v, lo: float, hi: float) -> float:
     return float(v)
 
 
+def estimate_behind_s(age_s: float, rtt_s: float, uplink_share: float) -> float:
+    """How long before the step a position message's estimate holds: its age since it arrived
+    plus the downlink's share (``1 - uplink_share``) of the measured round trip ``rtt_s`` (nan or
+    not positive, either of them: none of it). The aligned tracking error is the reference that
+    long before the step minus the estimate (flight.csv's ``ea_*_m``, lockstep's
+    ``estimate_aligned``)."""
+    return ((age_s if age_s > 0.0 else 0.0)
+            + ((1.0 - uplink_share) * rtt_s if rtt_s > 0.0 else 0.0))    # nan compares False
+
+
 class RoundTrip:
     """TIMESYNC round-trip estimator (module docstring). Per request :meth:`request` (the ``ts1``
     to send), per TIMESYNC answer received :meth:`answer`, per step :meth:`estimate`."""

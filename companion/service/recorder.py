@@ -17,6 +17,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from companion.core.link_delay import estimate_behind_s
 from companion.service.step import StepInfo
 
 AX = ("x", "y", "z")
@@ -96,9 +97,10 @@ def _error(r: Row):
     return (p[0] - s[0], p[1] - s[1], p[2] - s[2])
 
 
-def _aligned(down_share: float):
-    """The tracking error at the estimate's own time: the reference there (its arrival, less the
-    downlink's share ``down_share`` of the measured round trip) minus the estimate. The reference
+def _aligned(uplink_share: float):
+    """The tracking error at the estimate's own time: the reference there
+    (:func:`companion.core.link_delay.estimate_behind_s`: its arrival, less the downlink's share,
+    ``1 - uplink_share``, of the measured round trip) minus the estimate. The reference
     is the step's, taken back ``b`` by its derivatives (``p - v b + a b^2 / 2 - j b^3 / 6``; ``b``
     is at most the stale-telemetry limit plus a round trip, tenths of a second)."""
     def get(r: Row):
@@ -106,8 +108,7 @@ def _aligned(down_share: float):
         rx = r.snap.position_rx_s
         if ref is None or rx is None:
             return NAN3
-        age, rtt = r.now_s - rx, r.rtt_s
-        b = (age if age > 0.0 else 0.0) + (down_share * rtt if rtt > 0.0 else 0.0)
+        b = estimate_behind_s(r.now_s - rx, r.rtt_s, uplink_share)
         p, v, a, s = ref.p, ref.v, ref.a, r.snap.p
         j = ref.j if ref.j is not None else (0.0, 0.0, 0.0)
         b2, b3 = 0.5 * b * b, b * b * b / 6.0
@@ -158,7 +159,7 @@ def columns(term_names: tuple[str, ...], lag: bool = False, force_observer: bool
         Column(("thrust_n",), lambda r: (_cmd(r, "thrust_n", math.nan),)),
         _per_axis("rate_cmd_{}_rad_s", lambda r: r.setp.body_rates if r.setp.body_rates is not None else NAN3),
         _per_axis("e_{}_m", _error),
-        _per_axis("ea_{}_m", _aligned(1.0 - uplink_share)),
+        _per_axis("ea_{}_m", _aligned(uplink_share)),
         _per_axis("accel_cmd_{}_m_s2", lambda r: _cmd(r, "accel_f", NAN3)),
     ]
     cols += [_per_axis(f"term_{n}_{{}}_m_s2", _term(n)) for n in term_names]

@@ -106,3 +106,13 @@ def test_bad_parameters_are_refused():
                {"tag": 1000}, {"window": True}):
         with pytest.raises(ParameterError):
             RoundTrip(**kw)
+
+
+def test_the_estimate_is_its_age_and_the_downlinks_share_behind_the_step():
+    from companion.core.link_delay import estimate_behind_s
+    assert estimate_behind_s(0.02, 0.1, 0.5) == pytest.approx(0.07)
+    assert estimate_behind_s(0.02, 0.1, 1.0) == pytest.approx(0.02)     # all of it uplink
+    assert estimate_behind_s(0.02, 0.1, 0.0) == pytest.approx(0.12)
+    for none in (math.nan, 0.0, -1.0):                                   # no round trip measured
+        assert estimate_behind_s(0.02, none, 0.5) == pytest.approx(0.02)
+        assert estimate_behind_s(none, 0.1, 0.5) == pytest.approx(0.05)  # no age: none of it
